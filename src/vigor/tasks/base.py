@@ -1,0 +1,168 @@
+"""The protocol every task implements; nothing in ``vigor.methods`` knows which task it runs.
+
+A task maps ProMP parameter vectors to trajectories (``trajectories``), trajectories plus contexts to
+geometric-descriptor time series (``descriptors``, what the discriminators see) and to evaluation metrics
+(``metrics``), and it can draw contexts and synthetic expert demonstrations. Shapes: ``N`` samples,
+``T`` steps, ``dof`` degrees of freedom of the planned trajectory, ``F`` descriptor features, ``c`` context
+dimensions, ``P`` end-effector coordinates (2 or 3).
+
+All array methods take and return float64 ``torch`` tensors so that the policy update stays in one
+framework; numpy inputs are accepted and converted.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from vigor.promp import ProMP
+
+ArrayLike = np.ndarray | torch.Tensor
+
+
+def as_tensor(x: ArrayLike) -> torch.Tensor:
+    """A float64 tensor view of ``x`` (no copy when it already is one)."""
+    return torch.as_tensor(x, dtype=torch.float64)
+
+
+@dataclass
+class ExpertDemonstrations:
+    """Synthetic expert demonstrations for a set of contexts.
+
+    Attributes:
+        weights: ``[C, N, D]`` ProMP parameters.
+        trajectories: ``[C, N, T, dof]`` trajectories as demonstrated (before any ProMP fit).
+    """
+
+    weights: np.ndarray
+    trajectories: np.ndarray
+
+
+class Task(ABC):
+    """A task: contexts, the ProMP, descriptors, metrics, synthetic experts and the task plot."""
+
+    name: str
+    context_dim: int
+    descriptor_variants: tuple[str, ...]
+    #: Mean point-wise end-effector distance above which two solutions count as distinct (versatility).
+    versatility_threshold: float
+    #: Name of the metric that decides success (a rate in [0, 1]) and the metrics where lower is better.
+    lower_is_better: tuple[str, ...] = ()
+
+    def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
+        if descriptor not in self.descriptor_variants:
+            raise ValueError(
+                f"unknown descriptor {descriptor!r} for {self.name}; choose from {list(self.descriptor_variants)}"
+            )
+        self.promp = promp
+        self.descriptor = descriptor
+
+    # ------------------------------------------------------------------ required
+    @abstractmethod
+    def sample_contexts(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` contexts, ``[n, c]``."""
+
+    @abstractmethod
+    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        """Geometric descriptors ``[N, T, F]`` of trajectories ``[N, T, dof]`` in contexts ``[N, c]``."""
+
+    @abstractmethod
+    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
+        """Evaluation metrics, each ``[N]``; must contain ``success_rate`` (0 or 1 per trajectory)."""
+
+    @abstractmethod
+    def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
+        """End-effector positions ``[N, T, P]`` (for plots and the versatility measure)."""
+
+    @abstractmethod
+    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
+        """Synthetic, versatile, successful demonstrations for ``contexts [C, c]``."""
+
+    @abstractmethod
+    def plot_policies(self, axes, paths: list[np.ndarray], mean_paths: np.ndarray, contexts: np.ndarray,
+                      titles: list[str]) -> None:
+        """Draw per context the sample paths ``[K, S, T, P]`` and mean paths ``[K, T, P]`` per component."""
+
+    # ------------------------------------------------------------------ shared
+    @property
+    def num_features(self) -> int:
+        """``F``: descriptor features per step."""
+        probe = self.descriptors(
+            self.trajectories(torch.zeros(1, self.promp.num_params, dtype=torch.float64)),
+            torch.zeros(1, self.context_dim, dtype=torch.float64),
+        )
+        return int(probe.shape[-1])
+
+    @property
+    def num_steps(self) -> int:
+        return self.promp.num_steps
+
+    def trajectories(self, weights: ArrayLike) -> torch.Tensor:
+        """Planned trajectories ``[N, T, dof]`` of ProMP parameters ``[N, D]``."""
+        return self.promp.rollout(as_tensor(weights))
+
+    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        """Descriptors ``[N, T, F]`` of ProMP parameters ``[N, D]`` in contexts ``[N, c]``."""
+        return self.descriptors(self.trajectories(weights), contexts)
+
+    def validate_contexts(self, contexts: np.ndarray) -> None:
+        """Raise ``ValueError`` when contexts are not ``[n, c]`` finite values."""
+        if contexts.ndim != 2 or contexts.shape[1] != self.context_dim:
+            raise ValueError(f"contexts must have shape [n, {self.context_dim}], got {list(contexts.shape)}")
+        if not np.isfinite(contexts).all():
+            raise ValueError("contexts contain NaN or infinite values")
+
+
+def squared_differences(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-joint squared velocity and acceleration, zero-padded at the start.
+
+    Args:
+        trajectories: ``[N, T, dof]``.
+
+    Returns:
+        ``(velocity, acceleration)``, each ``[N, T, dof]``; velocity is 0 at step 0, acceleration at 0 and 1.
+    """
+    velocity = torch.zeros_like(trajectories)
+    acceleration = torch.zeros_like(trajectories)
+    velocity[:, 1:] = (trajectories[:, 1:] - trajectories[:, :-1]) ** 2
+    acceleration[:, 2:] = (trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2
+    return velocity, acceleration
+
+
+def smoothness_penalties(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``velocity_penalty`` and ``acceleration_penalty`` ``[N]``: means over steps and joints of the squared
+    first and second differences (no padding: ``T-1`` and ``T-2`` steps)."""
+    velocity = ((trajectories[:, 1:] - trajectories[:, :-1]) ** 2).mean(dim=(1, 2))
+    acceleration = ((trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2).mean(dim=(1, 2))
+    return velocity, acceleration
+
+
+def two_target_metrics(
+    distance_1: torch.Tensor, distance_2: torch.Tensor, radius: float, trajectories: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """The reacher metrics shared by the planar and Panda tasks.
+
+    Target 1 counts when reached at any step, target 2 only at the last step; there is no ordering
+    constraint (as in the original code).
+
+    Args:
+        distance_1, distance_2: ``[N, T]`` end-effector distances to the target centres.
+        radius: target radius.
+        trajectories: ``[N, T, dof]`` joint trajectories (for the smoothness penalties).
+    """
+    to_center = distance_1.min(dim=1).values + distance_2[:, -1]
+    boundary_1 = torch.clamp(distance_1 - radius, min=0.0).min(dim=1).values
+    boundary_2 = torch.clamp(distance_2[:, -1] - radius, min=0.0)
+    to_boundary = boundary_1 + boundary_2
+    velocity, acceleration = smoothness_penalties(trajectories)
+    return {
+        "success_rate": (to_boundary == 0).to(torch.float64),
+        "distance_to_boundary": to_boundary,
+        "distance_to_center": to_center,
+        "velocity_penalty": velocity,
+        "acceleration_penalty": acceleration,
+        "total_reward": -(to_boundary + velocity + acceleration),
+    }

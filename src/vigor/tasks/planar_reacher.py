@@ -1,0 +1,121 @@
+"""Planar Reacher: a 5-link planar arm reaches target 1 at some step and ends in target 2 (paper C.1).
+
+Links have unit length, the base sits at the origin and all joints start at 0, so the end effector starts at
+(5, 0). A context is ``[x1, y1, x2, y2]``: two target circles of radius 0.5 drawn from isotropic Gaussians
+(sd 0.5) around (0.5, 2.5) and (0.5, -2.5).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from vigor.promp import ProMP, linspace_centres
+from vigor.tasks.base import (
+    ArrayLike,
+    ExpertDemonstrations,
+    Task,
+    as_tensor,
+    squared_differences,
+    two_target_metrics,
+)
+
+NUM_LINKS = 5
+NUM_STEPS = 30
+TARGET_RADIUS = 0.5
+TARGET_MEANS = np.array([0.5, 2.5, 0.5, -2.5])
+TARGET_STD = 0.5
+
+
+def planar_promp() -> ProMP:
+    """The planar ProMP of the paper's data: 5 bases x 5 joints, 2 zero bases, centres
+    ``linspace(-0.01, 1.01, 7)`` (the mp_lib version that generated the shipped demonstrations), width
+    0.005, weight scale 0.5, 30 steps, start at 0."""
+    return ProMP(
+        num_basis=5,
+        num_dof=NUM_LINKS,
+        num_steps=NUM_STEPS,
+        centres=linspace_centres(-0.01, 1.01, 7),
+        width=0.005,
+        num_zero_bases=2,
+        weight_scale=0.5,
+    )
+
+
+def forward_kinematics(angles: ArrayLike) -> torch.Tensor:
+    """Link end points of the planar arm.
+
+    Args:
+        angles: ``[..., 5]`` relative joint angles (rad).
+
+    Returns:
+        ``[..., 6, 2]`` points: the base (origin) followed by the 5 link ends; the last is the end effector.
+    """
+    angles = as_tensor(angles)
+    absolute = torch.cumsum(angles, dim=-1)
+    steps = torch.stack((torch.cos(absolute), torch.sin(absolute)), dim=-1)
+    points = torch.cumsum(steps, dim=-2)
+    return torch.cat((torch.zeros_like(points[..., :1, :]), points), dim=-2)
+
+
+class PlanarReacher(Task):
+    """The 5-link Planar Reacher. Descriptor variants:
+
+    * ``geometric`` (4 per step): distance of the end effector to each target centre, the squared joint
+      velocity and acceleration *summed* over joints (0-padded at the start);
+    * ``angles`` (9): the 5 joint angles followed by the 4 context values;
+    * ``linkwise`` (20): distances of each link end to both targets (link-major: l1t1, l1t2, l2t1, ...),
+      then the 5 per-joint squared velocities and the 5 per-joint squared accelerations.
+    """
+
+    name = "planar-reacher"
+    context_dim = 4
+    descriptor_variants = ("geometric", "angles", "linkwise")
+    versatility_threshold = 1.0
+    target_radius = TARGET_RADIUS
+
+    def __init__(self, descriptor: str = "geometric") -> None:
+        super().__init__(planar_promp(), descriptor)
+
+    def sample_contexts(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return TARGET_MEANS + TARGET_STD * rng.standard_normal((n, 4))
+
+    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        angles, contexts = as_tensor(trajectories), as_tensor(contexts)
+        if self.descriptor == "angles":
+            return torch.cat((angles, contexts[:, None, :].expand(-1, angles.shape[1], -1)), dim=-1)
+        velocity, acceleration = squared_differences(angles)
+        targets = contexts.reshape(-1, 1, 1, 2, 2)  # [N, 1, 1, target, xy]
+        if self.descriptor == "geometric":
+            end_effector = forward_kinematics(angles)[:, :, -1]  # [N, T, 2]
+            distances = torch.linalg.vector_norm(end_effector[:, :, None, :] - targets[:, 0], dim=-1)
+            return torch.cat(
+                (distances, velocity.sum(-1, keepdim=True), acceleration.sum(-1, keepdim=True)), dim=-1
+            )
+        links = forward_kinematics(angles)[:, :, 1:]  # [N, T, 5, 2]
+        distances = torch.linalg.vector_norm(links[:, :, :, None, :] - targets, dim=-1)  # [N, T, 5, 2]
+        return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
+
+    def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        """End-effector distances to both target centres, ``[N, T, 2]``."""
+        end_effector = forward_kinematics(as_tensor(trajectories))[:, :, -1]
+        targets = as_tensor(contexts).reshape(-1, 1, 2, 2)
+        return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
+
+    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
+        angles = as_tensor(trajectories)
+        distances = self.target_distances(angles, contexts)
+        return two_target_metrics(distances[..., 0], distances[..., 1], TARGET_RADIUS, angles)
+
+    def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
+        return forward_kinematics(as_tensor(trajectories))[:, :, -1]
+
+    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
+        from vigor.demos.synthetic_planar import planar_expert
+
+        return planar_expert(self, contexts, num_demos, rng)
+
+    def plot_policies(self, axes, paths, mean_paths, contexts, titles) -> None:
+        from vigor.plots import plot_planar_policies
+
+        plot_planar_policies(axes, paths, mean_paths, contexts, titles, TARGET_RADIUS)
