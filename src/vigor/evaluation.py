@@ -1,0 +1,140 @@
+"""Evaluation of mixture policies and of expert demonstrations, per DESIGN.md's conventions.
+
+Per component, draw the task's number of evaluation samples, roll them out and average each metric; the
+"best component" is chosen per metric and per context (highest success, lowest distance), then averaged
+over contexts, which is what the paper reports. Versatility (``distinct_solutions``, ours) counts per
+context the largest set of components that succeed at least half the time and whose mean end-effector
+paths differ pairwise by more than the task's threshold.
+
+Shapes: ``C`` contexts, ``K`` components, ``S`` samples, ``T`` steps, ``P`` end-effector coordinates.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from vigor.policy.gmm import GaussianMixtures
+from vigor.tasks.base import Task
+
+#: Metrics where a larger value is better; every other metric is a distance or penalty.
+HIGHER_IS_BETTER = frozenset({"success_rate", "total_reward"})
+
+
+@dataclass
+class PolicyEvaluation:
+    """Evaluation of ``C`` mixtures.
+
+    Attributes:
+        component_metrics: metric name -> ``[C, K]`` mean over each component's samples.
+        mean_paths: ``[C, K, T, P]`` mean end-effector path of each component's samples.
+        sample_paths: ``[C, K, S, T, P]`` the samples' end-effector paths (for plots).
+    """
+
+    component_metrics: dict[str, np.ndarray]
+    mean_paths: np.ndarray
+    sample_paths: np.ndarray
+
+
+def evaluate_policies(
+    task: Task, policies: GaussianMixtures, contexts: np.ndarray, num_samples: int, generator: torch.Generator
+) -> PolicyEvaluation:
+    """Roll out ``num_samples`` samples of every component of every context's mixture.
+
+    Args:
+        policies: ``C`` mixtures; contexts: ``[C, c]``.
+    """
+    C, K, D = policies.means.shape
+    samples = policies.sample_per_component(num_samples, generator).reshape(-1, D)
+    repeated = torch.as_tensor(contexts, dtype=torch.float64).repeat_interleave(K * num_samples, dim=0)
+    trajectories = task.trajectories(samples)
+    metrics = task.metrics(trajectories, repeated)
+    component_metrics = {k: v.reshape(C, K, num_samples).mean(-1).numpy() for k, v in metrics.items()}
+    paths = task.end_effector_path(trajectories).reshape(C, K, num_samples, task.num_steps, -1).numpy()
+    return PolicyEvaluation(component_metrics, paths.mean(axis=2), paths)
+
+
+def best_component(values: np.ndarray, metric: str) -> np.ndarray:
+    """Per context, the best component's value, ``[C]`` from ``[C, K]``."""
+    return values.max(axis=1) if metric in HIGHER_IS_BETTER else values.min(axis=1)
+
+
+def sorted_components(values: np.ndarray, metric: str) -> np.ndarray:
+    """Each context's components sorted best first, averaged over contexts: ``[K]``."""
+    ordered = np.sort(values, axis=1)
+    if metric in HIGHER_IS_BETTER:
+        ordered = ordered[:, ::-1]
+    return ordered.mean(axis=0)
+
+
+def count_distinct(success: np.ndarray, paths: np.ndarray, threshold: float, min_success: float = 0.5) -> int:
+    """Size of the largest set of solutions with success >= ``min_success`` whose paths differ pairwise by
+    more than ``threshold`` (mean point-wise Euclidean distance). Exact search over subsets.
+
+    Args:
+        success: ``[K]`` success rates; paths: ``[K, T, P]``.
+    """
+    candidates = np.flatnonzero(success >= min_success)
+    if candidates.size <= 1:
+        return int(candidates.size)
+    chosen = paths[candidates]
+    distance = np.linalg.norm(chosen[:, None] - chosen[None, :], axis=-1).mean(-1)  # [n, n]
+    distinct = distance > threshold
+    if candidates.size > 16:  # exact search is exponential; greedy is a lower bound
+        selected: list[int] = []
+        for i in range(candidates.size):
+            if all(distinct[i, j] for j in selected):
+                selected.append(i)
+        return len(selected)
+    for size in range(candidates.size, 1, -1):
+        for subset in itertools.combinations(range(candidates.size), size):
+            if all(distinct[i, j] for i, j in itertools.combinations(subset, 2)):
+                return size
+    return 1
+
+
+def distinct_solutions(success: np.ndarray, paths: np.ndarray, threshold: float) -> float:
+    """Mean over contexts of :func:`count_distinct`; success ``[C, K]``, paths ``[C, K, T, P]``."""
+    return float(np.mean([count_distinct(s, p, threshold) for s, p in zip(success, paths, strict=True)]))
+
+
+def split_summary(task: Task, evaluation: PolicyEvaluation) -> dict[str, object]:
+    """The ``summary.json`` entry of one split (see DESIGN.md)."""
+    metrics = evaluation.component_metrics
+    summary: dict[str, object] = {
+        name: float(best_component(values, name).mean()) for name, values in metrics.items()
+    }
+    summary["success_rate_per_component"] = sorted_components(metrics["success_rate"], "success_rate").tolist()
+    summary["distinct_solutions"] = distinct_solutions(
+        metrics["success_rate"], evaluation.mean_paths, task.versatility_threshold
+    )
+    return summary
+
+
+def split_row(split: str, task: Task, evaluation: PolicyEvaluation) -> dict[str, float]:
+    """Columns of one ``metrics.csv`` row for a split: best-component metrics and versatility."""
+    summary = split_summary(task, evaluation)
+    return {f"{split}/{k}": float(v) for k, v in summary.items() if not isinstance(v, list)}
+
+
+def evaluate_expert(task: Task, trajectories: np.ndarray, contexts: np.ndarray) -> dict[str, float]:
+    """Metrics of expert demonstrations, each demonstration treated as one solution.
+
+    Args:
+        trajectories: ``[C, N, T, dof]``; contexts: ``[C, c]``.
+
+    Returns:
+        Means over all demonstrations of every metric, plus ``distinct_solutions`` (per context, the number
+        of successful demonstrations with pairwise distinct paths, averaged).
+    """
+    C, N = trajectories.shape[:2]
+    flat = torch.as_tensor(trajectories.reshape(C * N, *trajectories.shape[2:]), dtype=torch.float64)
+    repeated = torch.as_tensor(contexts, dtype=torch.float64).repeat_interleave(N, dim=0)
+    metrics = {k: v.reshape(C, N).numpy() for k, v in task.metrics(flat, repeated).items()}
+    paths = task.end_effector_path(flat).reshape(C, N, task.num_steps, -1).numpy()
+    result = {k: float(v.mean()) for k, v in metrics.items()}
+    result["distinct_solutions"] = distinct_solutions(metrics["success_rate"], paths, task.versatility_threshold)
+    return result

@@ -1,0 +1,176 @@
+"""What every method shares: the train/test split of contexts and demonstrations, seeding, the
+iteration timer and the final evaluation that writes ``summary.json`` and the plots."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from vigor.config import Config
+from vigor.demos.dataset import DemoDataset
+from vigor.errors import UserError
+from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_policies, split_row, split_summary
+from vigor.policy.gmm import GaussianMixtures
+from vigor.runs import RunDirectory
+from vigor.tasks.base import Task
+
+#: Called after every iteration with (iteration, metrics row).
+ProgressCallback = Callable[[int, dict[str, float]], None]
+
+
+@dataclass
+class ExperimentData:
+    """Contexts and expert demonstrations of one run.
+
+    Attributes:
+        train_contexts: ``[Ct, c]`` contexts with demonstrations; test_contexts: ``[Cs, c]`` without.
+        train_ids, test_ids: their indices into the dataset's ``contexts``.
+        expert_trajectories: ``[Ct, n, T, dof]`` the demonstrations the discriminators see (ProMP rollouts
+            of the fitted weights, or the raw demonstrations for ``data.demonstrations=raw``).
+        expert_weights: ``[Ct, n, D]`` ProMP parameters of the demonstrations (None when the dataset has none).
+    """
+
+    train_contexts: np.ndarray
+    test_contexts: np.ndarray
+    train_ids: np.ndarray
+    test_ids: np.ndarray
+    expert_trajectories: np.ndarray
+    expert_weights: np.ndarray | None
+
+    @property
+    def contexts(self) -> np.ndarray:
+        """All contexts, train first: ``[Ct + Cs, c]``."""
+        return np.concatenate((self.train_contexts, self.test_contexts))
+
+
+def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) -> ExperimentData:
+    """Draw train contexts among those with demonstrations and test contexts among the rest.
+
+    Each context's demonstrations are shuffled before the first ``demos_per_context`` are kept, all from
+    one generator seeded by ``config.seed`` (as in the original code, the same seed gives every method the
+    same split).
+    """
+    data = config.data
+    rng = np.random.default_rng(config.seed)
+    num_demo_contexts, num_demos = dataset.trajectories.shape[:2]
+    if data.num_train_contexts > num_demo_contexts:
+        raise UserError(f"{source}: has {num_demo_contexts} contexts with demonstrations, "
+                        f"data.num_train_contexts={data.num_train_contexts} asks for more")
+    if data.demos_per_context > num_demos:
+        raise UserError(f"{source}: has {num_demos} demonstrations per context, "
+                        f"data.demos_per_context={data.demos_per_context} asks for more")
+    if data.demonstrations not in ("promp", "raw"):
+        raise UserError(f"--set data.demonstrations={data.demonstrations!r}: choose 'promp' or 'raw'")
+    if data.demonstrations == "promp" and dataset.weights is None:
+        raise UserError(f"{source}: has no ProMP weights; use --set data.demonstrations=raw")
+    order = np.stack([rng.permutation(num_demos) for _ in range(num_demo_contexts)])
+    chosen = rng.choice(num_demo_contexts, data.num_train_contexts, replace=False)
+    train_ids = dataset.demo_context_ids[chosen]
+    remaining = np.setdiff1d(np.arange(len(dataset.contexts)), train_ids)
+    if data.num_test_contexts > len(remaining):
+        raise UserError(f"{source}: has {len(remaining)} contexts besides the training ones, "
+                        f"data.num_test_contexts={data.num_test_contexts} asks for more")
+    test_ids = rng.choice(remaining, data.num_test_contexts, replace=False)
+    keep = order[chosen, : data.demos_per_context]  # [Ct, n]
+    rows = chosen[:, None]
+    weights = None if dataset.weights is None else dataset.weights[rows, keep]
+    if data.demonstrations == "promp":
+        trajectories = task.trajectories(weights.reshape(-1, weights.shape[-1])).numpy()
+        trajectories = trajectories.reshape(*keep.shape, *trajectories.shape[1:])
+    else:
+        trajectories = dataset.trajectories[rows, keep]
+    return ExperimentData(
+        train_contexts=dataset.contexts[train_ids],
+        test_contexts=dataset.contexts[test_ids],
+        train_ids=train_ids,
+        test_ids=test_ids,
+        expert_trajectories=trajectories,
+        expert_weights=weights,
+    )
+
+
+def expert_descriptors(task: Task, data: ExperimentData) -> torch.Tensor:
+    """The experts' descriptors ``[Ct * n, T, F]``, in context order."""
+    Ct, n = data.expert_trajectories.shape[:2]
+    flat = data.expert_trajectories.reshape(Ct * n, *data.expert_trajectories.shape[2:])
+    return task.descriptors(flat, np.repeat(data.train_contexts, n, axis=0))
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    """Seed torch's global generator (network initialisation, dropout) and return the generator of the
+    policy samples."""
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+def evaluation_generator(seed: int, iteration: int) -> torch.Generator:
+    """A generator for the evaluation of one iteration, independent of how often evaluation runs (so the
+    evaluation schedule never changes the training)."""
+    state = np.random.SeedSequence([seed, iteration, 0xE7A1]).generate_state(1)[0]
+    return torch.Generator().manual_seed(int(state))
+
+
+class PhaseTimer:
+    """Accumulates wall time per named phase of an iteration."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[phase] += time.perf_counter() - start
+
+
+def evaluate_splits(
+    config: Config, task: Task, policies: GaussianMixtures, data: ExperimentData, iteration: int
+) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+    """Evaluate train and test policies (``policies`` holds train contexts first, then test)."""
+    generator = evaluation_generator(config.seed, iteration)
+    Ct = len(data.train_contexts)
+    evaluation = evaluate_policies(task, policies, data.contexts, config.evaluation.samples_per_component, generator)
+    row: dict[str, float] = {}
+    splits = {}
+    for split, part in (("train", slice(0, Ct)), ("test", slice(Ct, None))):
+        splits[split] = PolicyEvaluation(
+            {k: v[part] for k, v in evaluation.component_metrics.items()},
+            evaluation.mean_paths[part],
+            evaluation.sample_paths[part],
+        )
+        row.update(split_row(split, task, splits[split]))
+    return row, splits
+
+
+def write_results(
+    run: RunDirectory, config: Config, task: Task, data: ExperimentData, splits: dict[str, PolicyEvaluation],
+    wall_time_s: float,
+) -> dict[str, object]:
+    """Write ``summary.json`` and the task plots of the final policies; return the summary."""
+    from vigor.plots import plot_learning_curves, plot_policy_paths
+
+    summary: dict[str, object] = {
+        "task": config.task,
+        "method": config.method,
+        "seed": config.seed,
+        "iterations": config.iterations,
+        "wall_time_s": wall_time_s,
+    }
+    for split, evaluation in splits.items():
+        summary[split] = split_summary(task, evaluation)
+    summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
+    run.write_summary(summary)
+    run.plots.mkdir(parents=True, exist_ok=True)
+    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
+        plot_policy_paths(task, splits[split], contexts, run.plots / f"{split}_policies.png",
+                          title=f"{config.method} on {config.task}: {split} contexts")
+    plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
+    return summary

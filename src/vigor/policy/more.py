@@ -1,0 +1,197 @@
+"""The VIPS/MORE update of Gaussian components, batched over ``B`` components (all contexts x components).
+
+One step (Abdolmaleki et al. 2015; Arenz et al. 2020), for each component ``q_old = N(mu, Sigma)`` and
+reward ``f`` evaluated on fresh samples of that component:
+
+1. fit a quadratic surrogate ``f(x) ~ -0.5 x^T R x + r^T x + const`` by ridge regression on the samples
+   (:func:`fit_quadratic_surrogate`);
+2. maximise ``E_q[f] - KL(q || q_old)`` subject to ``KL(q || q_old) <= eps``. For a Gaussian ``q`` the
+   maximiser of the Lagrangian with multiplier ``eta`` is ``Q = Q_old + R / (eta + 1)``,
+   ``q = q_old + r / (eta + 1)`` in natural parameters (precision ``Q``, linear term ``q = Q mu``);
+   the dual's gradient is ``eps - KL(eta)`` and ``KL`` falls monotonically with ``eta``, so the optimum is
+   ``eta = 0`` when that step already satisfies the bound and otherwise the root of ``KL(eta) = eps``, found
+   for all components at once by bisection on ``log(eta + 1)`` (:func:`more_step`).
+
+The "+ 1" (``eta_offset`` 1) is the unit KL penalty of VIPS; it is why VIGOR's reward needs no ``-log q``
+term: the discriminator already estimates ``log p*(o) - log q_old(o)`` (see the reference spec, 2.4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+#: Status codes of a component update.
+OK, FAILED_SURROGATE, FAILED_DUAL, CONSTANT_REWARD = 0, 1, 2, 3
+
+
+@dataclass
+class QuadraticSurrogate:
+    """``f(x) ~ -0.5 x^T R x + r^T x + const`` per component; ``R [B, D, D]``, ``r [B, D]``, ``ok [B]``."""
+
+    quadratic: torch.Tensor
+    linear: torch.Tensor
+    ok: torch.Tensor
+    constant_reward: torch.Tensor
+
+    def expectation(self, mean: torch.Tensor, covariance: torch.Tensor) -> torch.Tensor:
+        """``E_{N(mean, covariance)}[f] - const`` ``[B]``."""
+        R, r = self.quadratic, self.linear
+        trace = torch.einsum("bij,bji->b", R, covariance)
+        return -0.5 * (trace + torch.einsum("bi,bij,bj->b", mean, R, mean)) + (r * mean).sum(-1)
+
+
+def fit_quadratic_surrogate(
+    samples: torch.Tensor, rewards: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor, ridge: float = 1e-12
+) -> QuadraticSurrogate:
+    """Least-squares quadratic fit of rewards, in the whitened coordinates of the sampling component.
+
+    Features are the products ``z_i z_j`` (``i <= j``) and ``z_i`` of ``z = L^-1 (x - mu)``, standardised per
+    feature; targets are z-scored; the ridge acts on the standardised coefficients (as in the original code).
+    The result is mapped back to parameter space and to reward units.
+
+    Args:
+        samples: ``[B, S, D]`` samples of each component (``S > D (D + 3) / 2`` for a full-rank fit).
+        rewards: ``[B, S]``.
+        mean: ``[B, D]`` and chol: ``[B, D, D]`` of the components the samples came from.
+        ridge: Tikhonov term on the standardised normal equations.
+
+    Returns:
+        The surrogate; ``ok`` is False where the normal equations could not be solved or gave non-finite
+        values, ``constant_reward`` where all rewards of a component are equal (nothing to fit).
+    """
+    B, S, D = samples.shape
+    white = torch.linalg.solve_triangular(chol, (samples - mean[:, None, :]).transpose(-1, -2), upper=False)
+    white = white.transpose(-1, -2)  # [B, S, D]
+    rows, cols = torch.triu_indices(D, D)
+    # Products z_i z_{j>=i}, built row by row of the upper triangle (much faster than fancy indexing).
+    features = torch.cat([white[:, :, i : i + 1] * white[:, :, i:] for i in range(D)] + [white], dim=-1)
+    reward_mean = rewards.mean(1, keepdim=True)
+    reward_std = rewards.std(1, keepdim=True)
+    constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
+    targets = (rewards - reward_mean) / torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
+
+    # Standardised, centred normal equations from the raw Gram matrix (no standardised copy of the
+    # features): centring decouples the intercept, so it is not solved for. Features are O(1) in
+    # whitened coordinates, so the centring by subtraction loses no precision in float64.
+    feature_mean = features.mean(1)  # [B, P]
+    gram = features.transpose(-1, -2) @ features - S * feature_mean[:, :, None] * feature_mean[:, None, :]
+    feature_std = torch.sqrt(torch.diagonal(gram, dim1=-2, dim2=-1).clamp_min(1e-300) / (S - 1))  # [B, P]
+    gram = gram / (feature_std[:, :, None] * feature_std[:, None, :])
+    gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
+    rhs = (features.transpose(-1, -2) @ targets[..., None])[..., 0] / feature_std  # targets are centred
+    theta, info = torch.linalg.solve_ex(gram, rhs[..., None])
+    theta = theta[..., 0] / feature_std  # undo the feature scaling, [B, P]
+
+    num_quadratic = rows.numel()
+    upper = torch.zeros(B, D, D, dtype=samples.dtype, device=samples.device)
+    upper[:, rows, cols] = theta[:, :num_quadratic]
+    quadratic_white = -(upper + upper.transpose(-1, -2))  # f = -0.5 z^T R_z z + r_z^T z
+    linear_white = theta[:, num_quadratic:]
+
+    # Back to parameter space: R_x = L^-T R_z L^-1, r_x = L^-T r_z + R_x mu; and to reward units.
+    eye = torch.eye(D, dtype=samples.dtype, device=samples.device).expand(B, D, D)
+    chol_inv = torch.linalg.solve_triangular(chol, eye, upper=False)
+    quadratic = chol_inv.transpose(-1, -2) @ quadratic_white @ chol_inv
+    quadratic = 0.5 * (quadratic + quadratic.transpose(-1, -2))
+    linear = (chol_inv.transpose(-1, -2) @ linear_white[..., None])[..., 0] + (quadratic @ mean[..., None])[..., 0]
+    scale = torch.where(constant, torch.zeros_like(reward_std[:, 0]), reward_std[:, 0])
+    quadratic, linear = quadratic * scale[:, None, None], linear * scale[:, None]
+    ok = (info == 0) & torch.isfinite(quadratic).flatten(1).all(-1) & torch.isfinite(linear).all(-1) & ~constant
+    return QuadraticSurrogate(quadratic, linear, ok, constant)
+
+
+@dataclass
+class MoreStep:
+    """Result of :func:`more_step` for ``B`` components.
+
+    Attributes:
+        mean: ``[B, D]`` and chol: ``[B, D, D]``: the new components (the old ones where the step failed).
+        eta: ``[B]`` the Lagrange multiplier of the KL bound (0 where the bound is inactive).
+        kl: ``[B]`` ``KL(new || old)`` (0 where the step failed).
+        status: ``[B]`` one of ``OK``, ``FAILED_SURROGATE``, ``FAILED_DUAL``, ``CONSTANT_REWARD``.
+    """
+
+    mean: torch.Tensor
+    chol: torch.Tensor
+    eta: torch.Tensor
+    kl: torch.Tensor
+    status: torch.Tensor
+
+
+def _gaussian_kl_step(
+    eta_total: torch.Tensor, old_precision: torch.Tensor, old_linear: torch.Tensor, old_mean: torch.Tensor,
+    old_log_det: torch.Tensor, surrogate: QuadraticSurrogate,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """New component for multipliers ``eta_total = eta + 1`` ``[B]`` and its ``KL(new || old)``; the KL is
+    ``inf`` where the new precision is not positive definite."""
+    D = old_mean.shape[-1]
+    precision = old_precision + surrogate.quadratic / eta_total[:, None, None]
+    linear = old_linear + surrogate.linear / eta_total[:, None]
+    precision_chol, info = torch.linalg.cholesky_ex(precision)
+    pd = info == 0
+    precision_chol = torch.where(pd[:, None, None], precision_chol, torch.eye(D, dtype=precision.dtype))
+    covariance = torch.cholesky_inverse(precision_chol)
+    mean = (covariance @ linear[..., None])[..., 0]
+    new_log_det = -2.0 * torch.log(torch.diagonal(precision_chol, dim1=-2, dim2=-1)).sum(-1)
+    diff = old_mean - mean
+    kl = 0.5 * (
+        old_log_det - new_log_det - D
+        + torch.einsum("bij,bji->b", old_precision, covariance)
+        + torch.einsum("bi,bij,bj->b", diff, old_precision, diff)
+    )
+    kl = torch.where(pd & torch.isfinite(kl), kl, torch.full_like(kl, float("inf")))
+    return mean, covariance, kl, pd
+
+
+def more_step(
+    mean: torch.Tensor, chol: torch.Tensor, surrogate: QuadraticSurrogate, kl_bound: float,
+    max_log_eta: float = 12 * 2.302585092994046, iterations: int = 60,
+) -> MoreStep:
+    """KL-bounded update of ``B`` Gaussian components at once.
+
+    Args:
+        mean: ``[B, D]``; chol: ``[B, D, D]`` lower Cholesky factors of the old components.
+        surrogate: the quadratic reward model of each component.
+        kl_bound: ``eps`` in ``KL(new || old) <= eps``.
+        max_log_eta: upper end of the bisection on ``log(eta + 1)`` (``eta`` up to 1e12, as the original).
+        iterations: bisection steps (60 halve the interval far below float64 resolution of ``eta``).
+    """
+    B, D = mean.shape
+    old_precision = torch.cholesky_inverse(chol)
+    old_linear = (old_precision @ mean[..., None])[..., 0]
+    old_log_det = 2.0 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    args = (old_precision, old_linear, mean, old_log_det, surrogate)
+
+    ones = torch.ones(B, dtype=mean.dtype)
+    _, _, kl_at_zero, _ = _gaussian_kl_step(ones, *args)
+    bound_inactive = kl_at_zero <= kl_bound
+    # Bisection on log(eta + 1): lo always violates the bound (or is 0), hi always satisfies it.
+    lo = torch.zeros(B, dtype=mean.dtype)
+    hi = torch.full((B,), max_log_eta, dtype=mean.dtype)
+    _, _, kl_at_max, _ = _gaussian_kl_step(torch.exp(hi), *args)
+    solvable = bound_inactive | (kl_at_max <= kl_bound)
+    for _ in range(iterations):
+        middle = 0.5 * (lo + hi)
+        _, _, kl, _ = _gaussian_kl_step(torch.exp(middle), *args)
+        feasible = kl <= kl_bound
+        hi = torch.where(feasible, middle, hi)
+        lo = torch.where(feasible, lo, middle)
+    log_eta_total = torch.where(bound_inactive, torch.zeros_like(hi), hi)
+    eta_total = torch.exp(log_eta_total)
+    new_mean, new_covariance, kl, _ = _gaussian_kl_step(eta_total, *args)
+    new_chol, info = torch.linalg.cholesky_ex(new_covariance)
+
+    status = torch.full((B,), OK, dtype=torch.int64)
+    status[~solvable | (info != 0) | ~torch.isfinite(kl) | (kl > kl_bound * (1 + 1e-6))] = FAILED_DUAL
+    status[~surrogate.ok] = FAILED_SURROGATE
+    status[surrogate.constant_reward] = CONSTANT_REWARD
+    success = status == OK
+    return MoreStep(
+        mean=torch.where(success[:, None], new_mean, mean),
+        chol=torch.where(success[:, None, None], new_chol, chol),
+        eta=torch.where(success, eta_total - 1.0, torch.zeros_like(eta_total)),
+        kl=torch.where(success, kl, torch.zeros_like(kl)),
+        status=status,
+    )
