@@ -61,12 +61,14 @@ def vigor_iteration(
     policies, generator = state.policies, state.generator
     C, K, D = policies.means.shape
     E = config.discriminator.num_discriminators
+    contexts32 = contexts.float()
 
     # Lines 1, 4-9: n = |O^(p)| / |c| fresh samples per context, drawn anew for every discriminator.
     with timer("sampling_rollout"):
         n = math.ceil(expert.shape[0] / C)
         weights = policies.sample(E * n, generator).reshape(C, E, n, D).transpose(0, 1).reshape(-1, D)
-        learner = task.rollout(weights, contexts.repeat(E, 1).repeat_interleave(n, dim=0))
+        # Rollouts for the discriminators run in float32, the networks' precision.
+        learner = task.rollout(weights.float(), contexts32.repeat(E, 1).repeat_interleave(n, dim=0))
         learner = learner.reshape(E, C * n, *learner.shape[1:])
 
     # Lines 11-12: train the discriminators phi(O) with the stepwise BCE against the experts.
@@ -78,7 +80,7 @@ def vigor_iteration(
     with timer("sampling_rollout"):
         samples = policies.sample_per_component(config.policy.samples_per_component, generator)  # [C,K,S,D]
         S = samples.shape[2]
-        descriptors = task.rollout(samples.reshape(-1, D), contexts.repeat_interleave(K * S, dim=0))
+        descriptors = task.rollout(samples.reshape(-1, D).float(), contexts32.repeat_interleave(K * S, dim=0))
     with timer("reward"):
         rewards = state.discriminators.reward(descriptors).reshape(C * K, S)
     with timer("surrogate"):

@@ -24,7 +24,10 @@ ArrayLike = np.ndarray | torch.Tensor
 
 
 def as_tensor(x: ArrayLike) -> torch.Tensor:
-    """A float64 tensor view of ``x`` (no copy when it already is one)."""
+    """``x`` as a floating-point tensor: float32 and float64 tensors keep their precision (the policy
+    update rolls out in float32, the discriminators' precision), everything else becomes float64."""
+    if isinstance(x, torch.Tensor) and x.dtype in (torch.float32, torch.float64):
+        return x
     return torch.as_tensor(x, dtype=torch.float64)
 
 
@@ -127,8 +130,10 @@ def squared_differences(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch
     """
     velocity = torch.zeros_like(trajectories)
     acceleration = torch.zeros_like(trajectories)
-    velocity[:, 1:] = (trajectories[:, 1:] - trajectories[:, :-1]) ** 2
-    acceleration[:, 2:] = (trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2
+    first = trajectories[:, 1:] - trajectories[:, :-1]
+    second = first[:, 1:] - first[:, :-1]
+    torch.mul(first, first, out=velocity[:, 1:])
+    torch.mul(second, second, out=acceleration[:, 2:])
     return velocity, acceleration
 
 

@@ -81,20 +81,32 @@ class PlanarReacher(Task):
         return TARGET_MEANS + TARGET_STD * rng.standard_normal((n, 4))
 
     def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        angles, contexts = as_tensor(trajectories), as_tensor(contexts)
+        angles = as_tensor(trajectories)
+        contexts = as_tensor(contexts).to(angles.dtype)
         if self.descriptor == "angles":
             return torch.cat((angles, contexts[:, None, :].expand(-1, angles.shape[1], -1)), dim=-1)
-        velocity, acceleration = squared_differences(angles)
-        targets = contexts.reshape(-1, 1, 1, 2, 2)  # [N, 1, 1, target, xy]
         if self.descriptor == "geometric":
-            end_effector = forward_kinematics(angles)[:, :, -1]  # [N, T, 2]
-            distances = torch.linalg.vector_norm(end_effector[:, :, None, :] - targets[:, 0], dim=-1)
-            return torch.cat(
-                (distances, velocity.sum(-1, keepdim=True), acceleration.sum(-1, keepdim=True)), dim=-1
-            )
+            return self._geometric(angles, contexts)
+        velocity, acceleration = squared_differences(angles)
         links = forward_kinematics(angles)[:, :, 1:]  # [N, T, 5, 2]
+        targets = contexts.reshape(-1, 1, 1, 2, 2)  # [N, 1, 1, target, xy]
         distances = torch.linalg.vector_norm(links[:, :, :, None, :] - targets, dim=-1)  # [N, T, 5, 2]
         return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
+
+    @staticmethod
+    def _geometric(angles: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
+        """The 4 geometric features, written out op by op: this runs on every policy sample (30,720 per
+        iteration), and computing only the end effector (not all link points) halves its cost."""
+        absolute = torch.cumsum(angles, dim=-1)
+        x, y = torch.cos(absolute).sum(-1), torch.sin(absolute).sum(-1)  # [N, T]
+        out = torch.zeros(*angles.shape[:2], 4, dtype=angles.dtype, device=angles.device)
+        out[..., 0] = torch.hypot(x - contexts[:, None, 0], y - contexts[:, None, 1])
+        out[..., 1] = torch.hypot(x - contexts[:, None, 2], y - contexts[:, None, 3])
+        first = angles[:, 1:] - angles[:, :-1]
+        second = first[:, 1:] - first[:, :-1]
+        out[:, 1:, 2] = (first * first).sum(-1)
+        out[:, 2:, 3] = (second * second).sum(-1)
+        return out
 
     def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
         """End-effector distances to both target centres, ``[N, T, 2]``."""
