@@ -77,7 +77,9 @@ def test_geometric_descriptor_example_values(human_planar):
 
 
 def test_forward_kinematics_hand_computed():
-    points = forward_kinematics(torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0], [np.pi / 2, -np.pi / 2, 0, 0, 0]], dtype=torch.float64))
+    points = forward_kinematics(
+        torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0], [np.pi / 2, -np.pi / 2, 0, 0, 0]], dtype=torch.float64)
+    )
     np.testing.assert_allclose(points[0, -1].numpy(), [5.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(points[1, 1].numpy(), [0.0, 1.0], atol=1e-12)
     np.testing.assert_allclose(points[1, -1].numpy(), [4.0, 1.0], atol=1e-12)
@@ -97,7 +99,14 @@ def test_metrics_success_needs_both_targets():
 
 def test_promp_validates_arguments():
     with pytest.raises(ValueError, match="centres"):
-        ProMP(num_basis=5, num_dof=2, num_steps=10, centres=linspace_centres(0, 1, 5), width=0.01, num_zero_bases=2)
+        ProMP(
+            num_basis=5,
+            num_dof=2,
+            num_steps=10,
+            centres=linspace_centres(0, 1, 5),
+            width=0.01,
+            num_zero_bases=2,
+        )
     promp = ProMP(num_basis=3, num_dof=2, num_steps=10, centres=linspace_centres(0, 1, 3), width=0.01)
     with pytest.raises(ValueError, match="trajectories"):
         promp.fit(np.zeros((4, 11, 2)))

@@ -21,8 +21,12 @@ def random_spd(dim: int, generator: torch.Generator, scale: float = 1.0) -> torc
 
 def random_components(batch: int, dim: int, generator: torch.Generator):
     means = 2 * torch.randn(batch, dim, generator=generator, dtype=torch.float64)
-    covariances = torch.stack([random_spd(dim, generator, scale=float(torch.rand(1, generator=generator)) * 3 + 0.1)
-                               for _ in range(batch)])
+    covariances = torch.stack(
+        [
+            random_spd(dim, generator, scale=float(torch.rand(1, generator=generator)) * 3 + 0.1)
+            for _ in range(batch)
+        ]
+    )
     return means, torch.linalg.cholesky(covariances)
 
 
@@ -30,14 +34,23 @@ def gaussian_kl(mean_new, cov_new, mean_old, cov_old) -> torch.Tensor:
     dim = mean_new.shape[-1]
     precision_old = torch.linalg.inv(cov_old)
     diff = mean_old - mean_new
-    return 0.5 * (torch.logdet(cov_old) - torch.logdet(cov_new) - dim
-                  + torch.einsum("bij,bji->b", precision_old, cov_new)
-                  + torch.einsum("bi,bij,bj->b", diff, precision_old, diff))
+    return 0.5 * (
+        torch.logdet(cov_old)
+        - torch.logdet(cov_new)
+        - dim
+        + torch.einsum("bij,bji->b", precision_old, cov_new)
+        + torch.einsum("bi,bij,bj->b", diff, precision_old, diff)
+    )
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), dim=st.integers(1, 12), kl_bound=st.sampled_from([0.01, 0.2, 1.0]),
-       reward_scale=st.floats(1e-3, 1e3), concave=st.booleans())
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.integers(1, 12),
+    kl_bound=st.sampled_from([0.01, 0.2, 1.0]),
+    reward_scale=st.floats(1e-3, 1e3),
+    concave=st.booleans(),
+)
 def test_more_step_respects_kl_bound_and_improves(seed, dim, kl_bound, reward_scale, concave):
     generator = torch.Generator().manual_seed(seed)
     batch = 4
@@ -46,8 +59,9 @@ def test_more_step_respects_kl_bound_and_improves(seed, dim, kl_bound, reward_sc
     if not concave:  # indefinite quadratic rewards must still give positive definite covariances
         quadratic = quadratic - 1.5 * reward_scale * torch.eye(dim, dtype=torch.float64)
     linear = reward_scale * torch.randn(batch, dim, generator=generator, dtype=torch.float64)
-    surrogate = QuadraticSurrogate(quadratic, linear, torch.ones(batch, dtype=torch.bool),
-                                   torch.zeros(batch, dtype=torch.bool))
+    surrogate = QuadraticSurrogate(
+        quadratic, linear, torch.ones(batch, dtype=torch.bool), torch.zeros(batch, dtype=torch.bool)
+    )
     step = more_step(means, chols, surrogate, kl_bound)
     assert (step.status == OK).all()
     new_cov = step.chol @ step.chol.transpose(-1, -2)
@@ -71,7 +85,9 @@ def test_more_step_with_inactive_bound_is_the_vips_step():
     means, chols = random_components(3, 4, generator)
     quadratic = 1e-3 * torch.stack([random_spd(4, generator) for _ in range(3)])
     linear = 1e-3 * torch.randn(3, 4, generator=generator, dtype=torch.float64)
-    surrogate = QuadraticSurrogate(quadratic, linear, torch.ones(3, dtype=torch.bool), torch.zeros(3, dtype=torch.bool))
+    surrogate = QuadraticSurrogate(
+        quadratic, linear, torch.ones(3, dtype=torch.bool), torch.zeros(3, dtype=torch.bool)
+    )
     step = more_step(means, chols, surrogate, 0.2)
     assert torch.all(step.eta == 0)
     old_precision = torch.cholesky_inverse(chols)
@@ -86,7 +102,9 @@ def test_surrogate_recovers_an_exact_quadratic():
     quadratic = torch.stack([random_spd(dim, generator) for _ in range(batch)])
     linear = torch.randn(batch, dim, generator=generator, dtype=torch.float64)
     x = means[:, None] + torch.randn(batch, samples, dim, generator=generator, dtype=torch.float64) @ chols.mT
-    rewards = -0.5 * torch.einsum("bsi,bij,bsj->bs", x, quadratic, x) + torch.einsum("bsi,bi->bs", x, linear) + 7.0
+    rewards = (
+        -0.5 * torch.einsum("bsi,bij,bsj->bs", x, quadratic, x) + torch.einsum("bsi,bi->bs", x, linear) + 7.0
+    )
     surrogate = fit_quadratic_surrogate(x, rewards, means, chols)
     assert surrogate.ok.all()
     torch.testing.assert_close(surrogate.quadratic, quadratic, atol=1e-8, rtol=1e-8)
@@ -126,8 +144,12 @@ def test_mixture_log_density_matches_scipy(seed, dim, components):
     ours = mixtures.log_prob(x).numpy()
     covariances = mixtures.covariances.numpy()
     for c in range(2):
-        densities = np.stack([multivariate_normal(mixtures.means[c, k].numpy(), covariances[c, k]).pdf(x[c].numpy())
-                              for k in range(components)])
+        densities = np.stack(
+            [
+                multivariate_normal(mixtures.means[c, k].numpy(), covariances[c, k]).pdf(x[c].numpy())
+                for k in range(components)
+            ]
+        )
         np.testing.assert_allclose(ours[c], np.log(densities.mean(0)), rtol=1e-9, atol=1e-9)
 
 
@@ -138,7 +160,9 @@ def test_mixture_sampling_moments():
     per_component = mixtures.sample_per_component(40000, generator)[0]
     for k in range(2):
         torch.testing.assert_close(per_component[k].mean(0), means[k], atol=0.06, rtol=0)
-        torch.testing.assert_close(torch.cov(per_component[k].T), mixtures.covariances[0, k], atol=0.1, rtol=0.05)
+        torch.testing.assert_close(
+            torch.cov(per_component[k].T), mixtures.covariances[0, k], atol=0.1, rtol=0.05
+        )
     pooled = mixtures.sample(40000, generator)[0]
     torch.testing.assert_close(pooled.mean(0), means.mean(0), atol=0.08, rtol=0)
     entropy = mixtures.component_entropy()[0, 0]

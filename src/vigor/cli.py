@@ -71,8 +71,12 @@ def train(
     config: Annotated[Path | None, typer.Option(help="YAML file with config overrides.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config key: key=value.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="Number of iterations (default: the paper's).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/TASK-METHOD-seedN-TIME).")] = None,
+    iterations: Annotated[
+        int | None, typer.Option(help="Number of iterations (default: the paper's).")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default runs/TASK-METHOD-seedN-TIME).")
+    ] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
 ) -> None:
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
@@ -93,16 +97,28 @@ def train(
         if iterations is not None:
             resolved.iterations = iterations
     else:
-        resolved = resolve_config(task, method, config, set_, seed=seed, iterations=iterations,
-                                  data={"demos": demos} if demos != "builtin" else None)
+        resolved = resolve_config(
+            task,
+            method,
+            config,
+            set_,
+            seed=seed,
+            iterations=iterations,
+            data={"demos": demos} if demos != "builtin" else None,
+        )
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
     task_, data = _setup_run(resolved)
     run.write_config(resolved)
 
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("test success {task.fields[success]}"))
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("test success {task.fields[success]}"),
+    )
     with Progress(*columns, console=console, transient=False) as bar:
         job = bar.add_task(f"{method} {task}", total=resolved.iterations, success="-")
 
@@ -178,8 +194,13 @@ def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> N
     _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
     run.plots.mkdir(parents=True, exist_ok=True)
     for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
-        plot_policy_paths(task, splits[split], contexts, run.plots / f"{split}_policies.png",
-                          title=f"{config.method} on {config.task}: {split} contexts")
+        plot_policy_paths(
+            task,
+            splits[split],
+            contexts,
+            run.plots / f"{split}_policies.png",
+            title=f"{config.method} on {config.task}: {split} contexts",
+        )
     plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
     console.print(f"plots written to {run.plots}")
 
@@ -202,7 +223,9 @@ def demos_generate(
     _threads()
     if demo_contexts > contexts or min(contexts, demo_contexts, demos) < 1:
         raise UserError("--demo-contexts must be between 1 and --contexts, --demos at least 1")
-    dataset = builtin_dataset(get_task(task), contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed)
+    dataset = builtin_dataset(
+        get_task(task), contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed
+    )
     save_dataset(dataset, out)
     console.print(f"wrote {out}: {demo_contexts} contexts x {demos} demonstrations of {task}")
 
@@ -213,7 +236,9 @@ def demos_import_original(
     directory: Annotated[Path, typer.Argument(help="The original repository's data folder of the task.")],
     task: Annotated[str, typer.Option(help="planar-reacher")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
-    source: Annotated[str, typer.Option(help="'promp' (ProMP fits) or 'raw' (raw demonstrations).")] = "promp",
+    source: Annotated[
+        str, typer.Option(help="'promp' (ProMP fits) or 'raw' (raw demonstrations).")
+    ] = "promp",
 ) -> None:
     """Import the original VIGOR data layout (promp_fits/, raw_demonstrations/) into a dataset file."""
     from vigor.demos import save_dataset
@@ -232,7 +257,9 @@ def demos_import_original(
 @user_errors
 def demos_show(
     file: Annotated[Path, typer.Argument(help="A dataset .npz file.")],
-    plot_file: Annotated[Path | None, typer.Option("--plot", help="Where to draw the demonstrations.")] = None,
+    plot_file: Annotated[
+        Path | None, typer.Option("--plot", help="Where to draw the demonstrations.")
+    ] = None,
 ) -> None:
     """Summarise a dataset (shapes, expert metrics, versatility) and plot its demonstrations."""
     from vigor.demos.dataset import load_dataset

@@ -56,7 +56,9 @@ class DiscriminatorConfig:
     kernel_size: int = 5
     dropout: float = 0.2
     batch_norm: bool = False
-    loss: str = "stepwise"  #: ``stepwise`` BCE on every step's logit or ``trajectory`` BCE on the summed logit
+    loss: str = (
+        "stepwise"  #: ``stepwise`` BCE on every step's logit or ``trajectory`` BCE on the summed logit
+    )
     learning_rate: float = 3e-4
     batch_size: int = 64
     max_epochs: int = 50
@@ -110,7 +112,11 @@ def _coerce(value: Any, target: Any, key: str, source: str) -> Any:
             return float(value)
         except ValueError:
             pass
-    if isinstance(target, type) and not isinstance(value, target) or (target is int and isinstance(value, bool)):
+    if (
+        isinstance(target, type)
+        and not isinstance(value, target)
+        or (target is int and isinstance(value, bool))
+    ):
         raise UserError(f"{source}: {key} must be {target.__name__}, got {value!r}")
     return value
 
@@ -141,7 +147,9 @@ def parse_set(assignments: list[str]) -> dict[str, Any]:
         try:
             value = yaml.safe_load(raw) if raw != "" else ""
         except yaml.YAMLError as error:
-            raise UserError(f"--set {assignment!r}: cannot parse value ({error.__class__.__name__})") from None
+            raise UserError(
+                f"--set {assignment!r}: cannot parse value ({error.__class__.__name__})"
+            ) from None
         node = nested
         parts = key.strip().split(".")
         for part in parts[:-1]:

@@ -107,7 +107,9 @@ def split_summary(task: Task, evaluation: PolicyEvaluation) -> dict[str, object]
     summary: dict[str, object] = {
         name: float(best_component(values, name).mean()) for name, values in metrics.items()
     }
-    summary["success_rate_per_component"] = sorted_components(metrics["success_rate"], "success_rate").tolist()
+    summary["success_rate_per_component"] = sorted_components(
+        metrics["success_rate"], "success_rate"
+    ).tolist()
     summary["distinct_solutions"] = distinct_solutions(
         metrics["success_rate"], evaluation.mean_paths, task.versatility_threshold
     )
@@ -136,5 +138,7 @@ def evaluate_expert(task: Task, trajectories: np.ndarray, contexts: np.ndarray) 
     metrics = {k: v.reshape(C, N).numpy() for k, v in task.metrics(flat, repeated).items()}
     paths = task.end_effector_path(flat).reshape(C, N, task.num_steps, -1).numpy()
     result = {k: float(v.mean()) for k, v in metrics.items()}
-    result["distinct_solutions"] = distinct_solutions(metrics["success_rate"], paths, task.versatility_threshold)
+    result["distinct_solutions"] = distinct_solutions(
+        metrics["success_rate"], paths, task.versatility_threshold
+    )
     return result

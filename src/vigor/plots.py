@@ -30,8 +30,13 @@ def _grid(count: int, size: float = 3.2):
 
 
 def plot_planar_policies(
-    axes: Sequence, paths: Sequence[np.ndarray], mean_paths: np.ndarray, contexts: np.ndarray,
-    titles: Sequence[str], radius: float, max_samples: int = 100,
+    axes: Sequence,
+    paths: Sequence[np.ndarray],
+    mean_paths: np.ndarray,
+    contexts: np.ndarray,
+    titles: Sequence[str],
+    radius: float,
+    max_samples: int = 100,
 ) -> None:
     """End-effector traces of each context's components on planar axes.
 
@@ -41,7 +46,9 @@ def plot_planar_policies(
         contexts: ``[C, 4]`` targets ``[x1, y1, x2, y2]``.
     """
     outline = [path_effects.Stroke(linewidth=3.2, foreground="black"), path_effects.Normal()]
-    for ax, sample_paths, means, context, title in zip(axes, paths, mean_paths, contexts, titles, strict=True):
+    for ax, sample_paths, means, context, title in zip(
+        axes, paths, mean_paths, contexts, titles, strict=True
+    ):
         for k in range(means.shape[0]):
             colour = COLOURS[k % len(COLOURS)]
             for sample in sample_paths[k, :max_samples]:
@@ -64,10 +71,12 @@ def plot_policy_paths(task, evaluation, contexts: np.ndarray, path: Path, title:
     fig, axes = _grid(count)
     success = evaluation.component_metrics["success_rate"]
     titles = [
-        f"context {i}: success per component " + " ".join(f"{s:.2f}" for s in success[i]) for i in range(count)
+        f"context {i}: success per component " + " ".join(f"{s:.2f}" for s in success[i])
+        for i in range(count)
     ]
-    task.plot_policies(axes, list(evaluation.sample_paths[:count]), evaluation.mean_paths[:count],
-                       contexts[:count], titles)
+    task.plot_policies(
+        axes, list(evaluation.sample_paths[:count]), evaluation.mean_paths[:count], contexts[:count], titles
+    )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -82,8 +91,13 @@ def plot_demonstrations(task, paths: np.ndarray, contexts: np.ndarray, path: Pat
     """
     count = min(MAX_CONTEXTS, len(contexts))
     fig, axes = _grid(count)
-    task.plot_policies(axes, [p[:, None] for p in paths[:count]], paths[:count], contexts[:count],
-                       [f"context {i}" for i in range(count)])
+    task.plot_policies(
+        axes,
+        [p[:, None] for p in paths[:count]],
+        paths[:count],
+        contexts[:count],
+        [f"context {i}" for i in range(count)],
+    )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -96,7 +110,10 @@ def plot_learning_curves(rows: list[dict[str, str]], path: Path) -> None:
         return
     panels = [
         ("success rate (best component)", ["train/success_rate", "test/success_rate"]),
-        ("distance to boundary (best component)", ["train/distance_to_boundary", "test/distance_to_boundary"]),
+        (
+            "distance to boundary (best component)",
+            ["train/distance_to_boundary", "test/distance_to_boundary"],
+        ),
         ("distinct solutions", ["train/distinct_solutions", "test/distinct_solutions"]),
         ("discriminator", ["discriminator/loss", "discriminator/accuracy"]),
     ]
@@ -108,7 +125,11 @@ def plot_learning_curves(rows: list[dict[str, str]], path: Path) -> None:
                 continue
             values = np.array([float(r[column]) if r.get(column, "") != "" else np.nan for r in rows])
             keep = ~np.isnan(values)
-            ax.plot(iterations[keep], values[keep], label=column.split("/")[0] if column.startswith(("train", "test")) else column.split("/")[-1])
+            ax.plot(
+                iterations[keep],
+                values[keep],
+                label=column.split("/")[0] if column.startswith(("train", "test")) else column.split("/")[-1],
+            )
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("iteration", fontsize=8)
         ax.legend(fontsize=7)

@@ -48,7 +48,8 @@ class ProMP:
     def __post_init__(self) -> None:
         if len(self.centres) != self.num_basis + self.num_zero_bases:
             raise ValueError(
-                f"need {self.num_basis + self.num_zero_bases} centres (zero bases first), got {len(self.centres)}"
+                f"need {self.num_basis + self.num_zero_bases} centres (zero bases first), "
+                f"got {len(self.centres)}"
             )
         if self.width <= 0:
             raise ValueError("width (an RBF variance) must be positive")

@@ -19,8 +19,11 @@ _cache: dict[tuple, DemoDataset] = {}
 
 
 def builtin_dataset(
-    task: Task, num_contexts: int = NUM_CONTEXTS, num_demo_contexts: int = NUM_DEMO_CONTEXTS,
-    demos_per_context: int = DEMOS_PER_CONTEXT, seed: int = BUILTIN_SEED,
+    task: Task,
+    num_contexts: int = NUM_CONTEXTS,
+    num_demo_contexts: int = NUM_DEMO_CONTEXTS,
+    demos_per_context: int = DEMOS_PER_CONTEXT,
+    seed: int = BUILTIN_SEED,
 ) -> DemoDataset:
     """Contexts ``[num_contexts, c]`` and synthetic demonstrations for the first ``num_demo_contexts``."""
     key = (task.name, task.descriptor, num_contexts, num_demo_contexts, demos_per_context, seed)

@@ -33,7 +33,7 @@ class ExperimentData:
         train_ids, test_ids: their indices into the dataset's ``contexts``.
         expert_trajectories: ``[Ct, n, T, dof]`` the demonstrations the discriminators see (ProMP rollouts
             of the fitted weights, or the raw demonstrations for ``data.demonstrations=raw``).
-        expert_weights: ``[Ct, n, D]`` ProMP parameters of the demonstrations (None when the dataset has none).
+        expert_weights: ``[Ct, n, D]`` ProMP parameters of the demonstrations (None without weights).
     """
 
     train_contexts: np.ndarray
@@ -60,11 +60,15 @@ def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) ->
     rng = np.random.default_rng(config.seed)
     num_demo_contexts, num_demos = dataset.trajectories.shape[:2]
     if data.num_train_contexts > num_demo_contexts:
-        raise UserError(f"{source}: has {num_demo_contexts} contexts with demonstrations, "
-                        f"data.num_train_contexts={data.num_train_contexts} asks for more")
+        raise UserError(
+            f"{source}: has {num_demo_contexts} contexts with demonstrations, "
+            f"data.num_train_contexts={data.num_train_contexts} asks for more"
+        )
     if data.demos_per_context > num_demos:
-        raise UserError(f"{source}: has {num_demos} demonstrations per context, "
-                        f"data.demos_per_context={data.demos_per_context} asks for more")
+        raise UserError(
+            f"{source}: has {num_demos} demonstrations per context, "
+            f"data.demos_per_context={data.demos_per_context} asks for more"
+        )
     if data.demonstrations not in ("promp", "raw"):
         raise UserError(f"--set data.demonstrations={data.demonstrations!r}: choose 'promp' or 'raw'")
     if data.demonstrations == "promp" and dataset.weights is None:
@@ -74,8 +78,10 @@ def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) ->
     train_ids = dataset.demo_context_ids[chosen]
     remaining = np.setdiff1d(np.arange(len(dataset.contexts)), train_ids)
     if data.num_test_contexts > len(remaining):
-        raise UserError(f"{source}: has {len(remaining)} contexts besides the training ones, "
-                        f"data.num_test_contexts={data.num_test_contexts} asks for more")
+        raise UserError(
+            f"{source}: has {len(remaining)} contexts besides the training ones, "
+            f"data.num_test_contexts={data.num_test_contexts} asks for more"
+        )
     test_ids = rng.choice(remaining, data.num_test_contexts, replace=False)
     keep = order[chosen, : data.demos_per_context]  # [Ct, n]
     rows = chosen[:, None]
@@ -137,7 +143,9 @@ def evaluate_splits(
     """Evaluate train and test policies (``policies`` holds train contexts first, then test)."""
     generator = evaluation_generator(config.seed, iteration)
     Ct = len(data.train_contexts)
-    evaluation = evaluate_policies(task, policies, data.contexts, config.evaluation.samples_per_component, generator)
+    evaluation = evaluate_policies(
+        task, policies, data.contexts, config.evaluation.samples_per_component, generator
+    )
     row: dict[str, float] = {}
     splits = {}
     for split, part in (("train", slice(0, Ct)), ("test", slice(Ct, None))):
@@ -151,7 +159,11 @@ def evaluate_splits(
 
 
 def write_results(
-    run: RunDirectory, config: Config, task: Task, data: ExperimentData, splits: dict[str, PolicyEvaluation],
+    run: RunDirectory,
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    splits: dict[str, PolicyEvaluation],
     wall_time_s: float,
 ) -> dict[str, object]:
     """Write ``summary.json`` and the task plots of the final policies; return the summary."""
@@ -170,7 +182,12 @@ def write_results(
     run.write_summary(summary)
     run.plots.mkdir(parents=True, exist_ok=True)
     for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
-        plot_policy_paths(task, splits[split], contexts, run.plots / f"{split}_policies.png",
-                          title=f"{config.method} on {config.task}: {split} contexts")
+        plot_policy_paths(
+            task,
+            splits[split],
+            contexts,
+            run.plots / f"{split}_policies.png",
+            title=f"{config.method} on {config.task}: {split} contexts",
+        )
     plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
     return summary

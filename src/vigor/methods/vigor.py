@@ -29,7 +29,13 @@ from vigor.methods.common import (
     write_results,
 )
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import CONSTANT_REWARD, FAILED_DUAL, FAILED_SURROGATE, fit_quadratic_surrogate, more_step
+from vigor.policy.more import (
+    CONSTANT_REWARD,
+    FAILED_DUAL,
+    FAILED_SURROGATE,
+    fit_quadratic_surrogate,
+    more_step,
+)
 from vigor.runs import RunDirectory
 from vigor.tasks.base import Task
 
@@ -46,7 +52,11 @@ class VigorState:
 
 
 def vigor_iteration(
-    state: VigorState, task: Task, expert: torch.Tensor, contexts: torch.Tensor, config: Config,
+    state: VigorState,
+    task: Task,
+    expert: torch.Tensor,
+    contexts: torch.Tensor,
+    config: Config,
     timer: PhaseTimer,
 ) -> dict[str, float]:
     """One iteration of Algorithm 1 for all contexts at once.
@@ -85,27 +95,33 @@ def vigor_iteration(
         rewards = state.discriminators.reward(descriptors).reshape(C * K, S)
     with timer("surrogate"):
         surrogate = fit_quadratic_surrogate(
-            samples.reshape(C * K, S, D), rewards, policies.means.reshape(C * K, D),
+            samples.reshape(C * K, S, D),
+            rewards,
+            policies.means.reshape(C * K, D),
             policies.chols.reshape(C * K, D, D),
         )
     with timer("dual"):
         step = more_step(
-            policies.means.reshape(C * K, D), policies.chols.reshape(C * K, D, D), surrogate,
+            policies.means.reshape(C * K, D),
+            policies.chols.reshape(C * K, D, D),
+            surrogate,
             config.policy.kl_bound,
         )
     state.policies = GaussianMixtures(step.mean.reshape(C, K, D), step.chol.reshape(C, K, D, D))
 
     updated = step.status == 0
-    metrics.update({
-        "reward/mean": float(rewards.mean()),
-        "reward/std": float(rewards.std(dim=1).mean()),
-        "policy/mean_kl": float(step.kl[updated].mean()) if updated.any() else 0.0,
-        "policy/mean_eta": float(step.eta[updated].mean()) if updated.any() else 0.0,
-        "policy/failed_surrogates": int((step.status == FAILED_SURROGATE).sum()),
-        "policy/failed_duals": int((step.status == FAILED_DUAL).sum()),
-        "policy/skipped_constant_reward": int((step.status == CONSTANT_REWARD).sum()),
-        "policy/mean_component_entropy": float(state.policies.component_entropy().mean()),
-    })
+    metrics.update(
+        {
+            "reward/mean": float(rewards.mean()),
+            "reward/std": float(rewards.std(dim=1).mean()),
+            "policy/mean_kl": float(step.kl[updated].mean()) if updated.any() else 0.0,
+            "policy/mean_eta": float(step.eta[updated].mean()) if updated.any() else 0.0,
+            "policy/failed_surrogates": int((step.status == FAILED_SURROGATE).sum()),
+            "policy/failed_duals": int((step.status == FAILED_DUAL).sum()),
+            "policy/skipped_constant_reward": int((step.status == CONSTANT_REWARD).sum()),
+            "policy/mean_component_entropy": float(state.policies.component_entropy().mean()),
+        }
+    )
     return metrics
 
 
@@ -130,7 +146,11 @@ def _restore(state: VigorState, checkpoint: dict) -> None:
 
 
 def train_vigor(
-    config: Config, task: Task, data: ExperimentData, run: RunDirectory, resume: bool = False,
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    run: RunDirectory,
+    resume: bool = False,
     progress: ProgressCallback | None = None,
 ) -> dict[str, object]:
     """Run VIGOR for ``config.iterations`` iterations, writing the run directory; return the summary."""
@@ -138,10 +158,16 @@ def train_vigor(
     contexts = torch.as_tensor(data.contexts, dtype=torch.float64)
     expert = expert_descriptors(task, data)
     policies = GaussianMixtures.initial(
-        len(contexts), config.policy.num_components, task.promp.num_params,
-        config.policy.init_mean_std, config.policy.init_covariance, generator,
+        len(contexts),
+        config.policy.num_components,
+        task.promp.num_params,
+        config.policy.init_mean_std,
+        config.policy.init_covariance,
+        generator,
     )
-    discriminators = DiscriminatorEnsemble(config.discriminator, expert.shape[-1], task.num_steps, config.seed)
+    discriminators = DiscriminatorEnsemble(
+        config.discriminator, expert.shape[-1], task.num_steps, config.seed
+    )
     state = VigorState(0, policies, discriminators, generator)
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
@@ -164,8 +190,10 @@ def train_vigor(
         row["wall_time_s"] = state.elapsed_s
         row.update(metrics)
         run.append_row("metrics.csv", row)
-        run.append_row("timings.csv", {"iteration": state.iteration, **timer.seconds,
-                                       "total": time.perf_counter() - started})
+        run.append_row(
+            "timings.csv",
+            {"iteration": state.iteration, **timer.seconds, "total": time.perf_counter() - started},
+        )
         state.iteration += 1
         run.save_checkpoint(_checkpoint(state))
         if progress is not None:
@@ -182,4 +210,3 @@ def final_policies(run: RunDirectory) -> GaussianMixtures:
     if checkpoint is None:
         raise FileNotFoundError(run.checkpoints)
     return GaussianMixtures.from_state_dict(checkpoint["policies"])
-

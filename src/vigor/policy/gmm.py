@@ -27,11 +27,18 @@ class GaussianMixtures:
 
     @classmethod
     def initial(
-        cls, num_contexts: int, num_components: int, dim: int, mean_std: float, covariance: float,
+        cls,
+        num_contexts: int,
+        num_components: int,
+        dim: int,
+        mean_std: float,
+        covariance: float,
         generator: torch.Generator,
     ) -> GaussianMixtures:
         """The paper's initialisation: means ~ N(0, mean_std^2 I), covariances ``covariance * I``."""
-        means = mean_std * torch.randn(num_contexts, num_components, dim, generator=generator, dtype=torch.float64)
+        means = mean_std * torch.randn(
+            num_contexts, num_components, dim, generator=generator, dtype=torch.float64
+        )
         eye = torch.eye(dim, dtype=torch.float64)
         chols = math.sqrt(covariance) * eye.expand(num_contexts, num_components, dim, dim).clone()
         return cls(means, chols)

@@ -70,7 +70,9 @@ def fit_quadratic_surrogate(
     reward_mean = rewards.mean(1, keepdim=True)
     reward_std = rewards.std(1, keepdim=True)
     constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
-    targets = (rewards - reward_mean) / torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
+    targets = (rewards - reward_mean) / torch.where(
+        constant[:, None], torch.ones_like(reward_std), reward_std
+    )
 
     # Standardised, centred normal equations from the raw Gram matrix (no standardised copy of the
     # features): centring decouples the intercept, so it is not solved for. Features are O(1) in
@@ -95,10 +97,17 @@ def fit_quadratic_surrogate(
     chol_inv = torch.linalg.solve_triangular(chol, eye, upper=False)
     quadratic = chol_inv.transpose(-1, -2) @ quadratic_white @ chol_inv
     quadratic = 0.5 * (quadratic + quadratic.transpose(-1, -2))
-    linear = (chol_inv.transpose(-1, -2) @ linear_white[..., None])[..., 0] + (quadratic @ mean[..., None])[..., 0]
+    linear = (chol_inv.transpose(-1, -2) @ linear_white[..., None])[..., 0] + (quadratic @ mean[..., None])[
+        ..., 0
+    ]
     scale = torch.where(constant, torch.zeros_like(reward_std[:, 0]), reward_std[:, 0])
     quadratic, linear = quadratic * scale[:, None, None], linear * scale[:, None]
-    ok = (info == 0) & torch.isfinite(quadratic).flatten(1).all(-1) & torch.isfinite(linear).all(-1) & ~constant
+    ok = (
+        (info == 0)
+        & torch.isfinite(quadratic).flatten(1).all(-1)
+        & torch.isfinite(linear).all(-1)
+        & ~constant
+    )
     return QuadraticSurrogate(quadratic, linear, ok, constant)
 
 
@@ -121,8 +130,12 @@ class MoreStep:
 
 
 def _gaussian_kl_step(
-    eta_total: torch.Tensor, old_precision: torch.Tensor, old_linear: torch.Tensor, old_mean: torch.Tensor,
-    old_log_det: torch.Tensor, surrogate: QuadraticSurrogate,
+    eta_total: torch.Tensor,
+    old_precision: torch.Tensor,
+    old_linear: torch.Tensor,
+    old_mean: torch.Tensor,
+    old_log_det: torch.Tensor,
+    surrogate: QuadraticSurrogate,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """New component for multipliers ``eta_total = eta + 1`` ``[B]`` and its ``KL(new || old)``; the KL is
     ``inf`` where the new precision is not positive definite."""
@@ -137,7 +150,9 @@ def _gaussian_kl_step(
     new_log_det = -2.0 * torch.log(torch.diagonal(precision_chol, dim1=-2, dim2=-1)).sum(-1)
     diff = old_mean - mean
     kl = 0.5 * (
-        old_log_det - new_log_det - D
+        old_log_det
+        - new_log_det
+        - D
         + torch.einsum("bij,bji->b", old_precision, covariance)
         + torch.einsum("bi,bij,bj->b", diff, old_precision, diff)
     )
@@ -146,8 +161,12 @@ def _gaussian_kl_step(
 
 
 def more_step(
-    mean: torch.Tensor, chol: torch.Tensor, surrogate: QuadraticSurrogate, kl_bound: float,
-    max_log_eta: float = 12 * 2.302585092994046, iterations: int = 60,
+    mean: torch.Tensor,
+    chol: torch.Tensor,
+    surrogate: QuadraticSurrogate,
+    kl_bound: float,
+    max_log_eta: float = 12 * 2.302585092994046,
+    iterations: int = 60,
 ) -> MoreStep:
     """KL-bounded update of ``B`` Gaussian components at once.
 

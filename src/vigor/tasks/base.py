@@ -58,7 +58,8 @@ class Task(ABC):
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:
             raise ValueError(
-                f"unknown descriptor {descriptor!r} for {self.name}; choose from {list(self.descriptor_variants)}"
+                f"unknown descriptor {descriptor!r} for {self.name}; "
+                f"choose from {list(self.descriptor_variants)}"
             )
         self.promp = promp
         self.descriptor = descriptor
@@ -85,8 +86,9 @@ class Task(ABC):
         """Synthetic, versatile, successful demonstrations for ``contexts [C, c]``."""
 
     @abstractmethod
-    def plot_policies(self, axes, paths: list[np.ndarray], mean_paths: np.ndarray, contexts: np.ndarray,
-                      titles: list[str]) -> None:
+    def plot_policies(
+        self, axes, paths: list[np.ndarray], mean_paths: np.ndarray, contexts: np.ndarray, titles: list[str]
+    ) -> None:
         """Draw per context the sample paths ``[K, S, T, P]`` and mean paths ``[K, T, P]`` per component."""
 
     # ------------------------------------------------------------------ shared
@@ -141,7 +143,9 @@ def smoothness_penalties(trajectories: torch.Tensor) -> tuple[torch.Tensor, torc
     """``velocity_penalty`` and ``acceleration_penalty`` ``[N]``: means over steps and joints of the squared
     first and second differences (no padding: ``T-1`` and ``T-2`` steps)."""
     velocity = ((trajectories[:, 1:] - trajectories[:, :-1]) ** 2).mean(dim=(1, 2))
-    acceleration = ((trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2).mean(dim=(1, 2))
+    acceleration = ((trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2).mean(
+        dim=(1, 2)
+    )
     return velocity, acceleration
 
 
