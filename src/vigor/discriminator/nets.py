@@ -1,0 +1,335 @@
+"""An ensemble of ``E`` independent sequence discriminators, evaluated and trained as ONE batched model.
+
+Shapes: ``E`` members, ``B`` samples, ``T`` steps, ``F`` descriptor features, ``C`` channels (CNN channels,
+MLP width or LSTM hidden size), ``k`` kernel size. Every network sees the ``F`` features plus a normalised
+timestamp ``linspace(0, 1, T)`` (spec 7.1), i.e. ``F + 1`` inputs per step, and returns one logit per step;
+the trajectory logit is the sum over the steps.
+
+**Every parameter and buffer has the member index as its leading dimension** (a convolution weight is
+``[E, C_out, C_in, k]``, a bias ``[E, C_out]``). That is what makes the members independent inside one
+model: member ``e`` only ever reads and writes slice ``e``, so per-member optimiser steps, early-stopping
+snapshots and restores are slicing operations (see :mod:`vigor.discriminator.training`).
+
+Batching over members:
+
+* ``cnn`` and ``mlp`` (an MLP applied at every step is a CNN with kernel size 1) stack the members'
+  channels and run each layer as one grouped convolution (``groups=E``). When all members see the same
+  input ``[B, T, F]``, the first layer is one ordinary convolution with ``E * C`` outputs instead, so the
+  input is never repeated ``E`` times. Convolutions run as ``conv2d`` on ``[B, channels, 1, T]`` tensors in
+  the channels-last memory format, which is exactly the memory layout of a ``[B, T, channels]`` tensor
+  (no transposes of the input) and the layout oneDNN's fast CPU kernels want (about 2x faster than
+  ``conv1d`` on one core, measured). The 1-output head is a batched matmul plus ``k`` shifted adds, because
+  a grouped convolution with one output channel per group is slow on CPU.
+* ``lstm``: a per-step encoder block (Linear -> LeakyReLU -> [BN] -> [Dropout], run as the 1x1-conv stack
+  above), a single-layer LSTM with stacked member weights (a hand-written cell, one ``bmm`` per step,
+  identical in its equations and initialisation to ``torch.nn.LSTM``), and a per-step Linear decoder.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from vigor.config import DiscriminatorConfig
+from vigor.errors import UserError
+
+ARCHITECTURES = ("cnn", "mlp", "lstm")
+NEGATIVE_SLOPE = 0.01  #: LeakyReLU slope of every hidden layer (spec 7.1)
+BN_MOMENTUM, BN_EPS = 0.1, 1e-5  #: torch.nn.BatchNorm1d defaults
+
+
+Generators = Sequence[torch.Generator] | None
+
+
+def _uniform(shape: tuple[int, ...], bound: float, generators: Generators) -> nn.Parameter:
+    """``U(-bound, bound)``: PyTorch's default init for Conv/Linear (kaiming_uniform a=sqrt(5)) and LSTM.
+
+    ``shape[0]`` is the member; with ``generators`` (one per member) member ``e``'s slice is drawn from
+    ``generators[e]``, so a member's initial weights do not depend on how many members there are.
+    """
+    weight = torch.empty(shape)
+    for e in range(shape[0]):
+        weight[e].uniform_(-bound, bound, generator=None if generators is None else generators[e])
+    return nn.Parameter(weight)
+
+
+class DropoutMasks:
+    """Reproducible element-wise dropout masks from a generator the owner controls.
+
+    ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` costs about 7 ns per element on
+    the CPU (2 ms per mask of a planar training batch, a third of a whole ``fit``). On the CPU the masks
+    therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)`` (about
+    0.5 ns per element, keep probability exact to 2e-10); on CUDA from ``uniform_`` with a CUDA generator.
+
+    Args:
+        seed: seeds the generator.
+        device: where the masks are needed.
+    """
+
+    def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)
+        if self.device.type == "cpu":
+            self._numpy = np.random.Generator(np.random.SFC64(seed))
+        else:
+            self._torch = torch.Generator(device=self.device).manual_seed(seed)
+
+    def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
+        """A float mask shaped and laid out (strides) like ``like``: 0 with probability ``p``, else
+        ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
+        mask = torch.empty_like(like)  # keeps the channels-last layout (a mixed-layout product is slow)
+        if self.device.type != "cpu":
+            mask.uniform_(generator=self._torch).lt_(1.0 - p)
+        else:
+            n = like.numel()
+            threshold = min(round((1.0 - p) * 2**32), 2**32)
+            raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
+            # the mask is i.i.d., so filling the storage in memory order is as good as any order
+            mask.as_strided((n,), (1,)).copy_(torch.from_numpy(raw < threshold))
+        return mask.mul_(1.0 / (1.0 - p))
+
+    def get_state(self) -> dict:
+        """The generator state, as plain Python values and tensors (loadable with ``weights_only=True``)."""
+        if self.device.type == "cpu":
+            state = self._numpy.bit_generator.state
+            return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
+        return {"torch": self._torch.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`; a state saved on another kind of device is ignored with a warning
+        (the run goes on, but its dropout masks differ from the original run's)."""
+        if ("numpy" in state) != (self.device.type == "cpu"):
+            warnings.warn("dropout-mask generator state is from another device type; not restored",
+                          RuntimeWarning, stacklevel=2)
+            return
+        if self.device.type == "cpu":
+            numpy_state = state["numpy"]
+            words = np.array(numpy_state["state"]["state"], dtype=np.uint64)
+            self._numpy.bit_generator.state = {**numpy_state, "state": {"state": words}}
+        else:
+            self._torch.set_state(state["torch"])
+
+
+def _dropout(h: torch.Tensor, p: float, masks: DropoutMasks | None) -> torch.Tensor:
+    """Element-wise dropout with probability ``p`` (``nn.Dropout`` semantics).
+
+    ``masks`` is the owner's mask generator (reproducible, resumable); ``F.dropout`` with the global RNG
+    when ``None``.
+    """
+    if masks is None:
+        return F.dropout(h, p, training=True)
+    return h * masks.mask(h, p)
+
+
+class _ConvStack(nn.Module):
+    """``layers`` x (conv -> LeakyReLU -> [BN] -> [Dropout]) per member, members stacked along channels.
+
+    Output: ``[B, E * C, 1, T]`` (channels-last), member ``e`` owning channels ``e*C .. (e+1)*C - 1``.
+    """
+
+    def __init__(
+        self, num_members: int, in_features: int, layers: int, channels: int, kernel_size: int,
+        dropout: float, batch_norm: bool, generators: Generators,
+    ) -> None:
+        super().__init__()
+        E, C, k = num_members, channels, kernel_size
+        self.num_members, self.channels, self.kernel_size = E, C, k
+        self.padding = (k + 1) // 2 - 1  # the original's "same" padding (odd k only, checked by the caller)
+        # cw2's process_config turns dropout into "off" unless 0 < p < 1 (spec 9.1)
+        self.dropout = dropout if 0.0 < dropout < 1.0 else 0.0
+        self.batch_norm = batch_norm
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        self.bn_weights = nn.ParameterList()
+        self.bn_biases = nn.ParameterList()
+        for layer in range(layers):
+            c_in = in_features if layer == 0 else C
+            bound = 1.0 / math.sqrt(c_in * k)
+            self.weights.append(_uniform((E, C, c_in, k), bound, generators))
+            self.biases.append(_uniform((E, C), bound, generators))
+            if batch_norm:
+                self.bn_weights.append(nn.Parameter(torch.ones(E, C)))
+                self.bn_biases.append(nn.Parameter(torch.zeros(E, C)))
+                self.register_buffer(f"running_mean_{layer}", torch.zeros(E, C))
+                self.register_buffer(f"running_var_{layer}", torch.ones(E, C))
+
+    def forward(self, x: torch.Tensor, shared: bool, masks: DropoutMasks | None) -> torch.Tensor:
+        """``x``: ``[B, T, F+1]`` (shared by all members) or ``[B, T, E*(F+1)]`` (member-major features)."""
+        E = self.num_members
+        # [B, T, c] contiguous *is* [B, c, 1, T] in channels-last: a view, no copy
+        h = x.unsqueeze(1).permute(0, 3, 1, 2)
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            groups = 1 if layer == 0 and shared else E
+            w = weight.reshape(E * weight.shape[1], weight.shape[2], 1, weight.shape[3])
+            h = F.conv2d(h, w, bias.reshape(-1), padding=(0, self.padding), groups=groups)
+            # in place: the conv output is not needed by its backward, and a fresh tensor costs a pass
+            h = F.leaky_relu_(h, NEGATIVE_SLOPE)
+            if self.batch_norm:
+                # per channel over (B, T): channel block e only sees member e's samples, so the statistics
+                # are per member even though the members share one batch_norm call
+                h = F.batch_norm(
+                    h, getattr(self, f"running_mean_{layer}").view(-1),
+                    getattr(self, f"running_var_{layer}").view(-1),
+                    self.bn_weights[layer].reshape(-1), self.bn_biases[layer].reshape(-1),
+                    self.training, BN_MOMENTUM, BN_EPS,
+                )
+            if self.dropout and self.training:
+                h = _dropout(h, self.dropout, masks)
+        return h
+
+
+def _member_major(h: torch.Tensor, num_members: int) -> torch.Tensor:
+    """``[B, E*C, 1, T]`` -> ``[E, B*T, C]`` (a strided view when ``h`` is channels-last)."""
+    B, EC, _, T = h.shape
+    return h.permute(0, 2, 3, 1).reshape(B * T, num_members, EC // num_members).transpose(0, 1)
+
+
+class EnsembleDiscriminator(nn.Module):
+    """``E`` independent discriminators over descriptor time series, as one batched module.
+
+    Args:
+        num_members: ``E``.
+        num_features: ``F`` descriptor features per step (the timestamp is added internally).
+        architecture: ``cnn`` (the paper's 1d-CNN, spec 7.1), ``mlp`` (one MLP shared by all steps, 7.2)
+            or ``lstm`` (7.3).
+        layers: hidden blocks of the CNN / MLP (ignored by ``lstm``, which has one encoder layer and one
+            LSTM layer).
+        channels: CNN channels, MLP width, LSTM hidden size (and encoder width).
+        kernel_size: CNN kernel size, odd (``mlp`` and ``lstm`` are per-step: kernel 1).
+        dropout: element-wise dropout after every hidden block; off unless ``0 < dropout < 1``.
+        batch_norm: BatchNorm after every hidden block's activation.
+        generators: one per member, each drawing its member's initial weights (PyTorch's default
+            distributions); the global RNG when ``None``.
+
+    Sizes per member with ``F = 4``: planar CNN (k5, C32, 2 layers) 6,145; Panda CNN (k7, C64, 3 layers)
+    60,225; MLP (C32, 2 layers) 1,281; LSTM with hidden ``C``: ``8C^2 + (F+11)C + 1``, i.e. 8,673 for C32
+    (1.4x the planar CNN) and 33,729 for C64 (0.56x the Panda CNN) -- the same ballpark, so the
+    config's ``channels`` is used as the hidden size directly.
+    """
+
+    def __init__(
+        self, num_members: int, num_features: int, architecture: str = "cnn", layers: int = 2,
+        channels: int = 32, kernel_size: int = 5, dropout: float = 0.2, batch_norm: bool = False,
+        generators: Generators = None,
+    ) -> None:
+        super().__init__()
+        if architecture not in ARCHITECTURES:
+            raise UserError(f"discriminator.architecture must be one of {', '.join(ARCHITECTURES)}, "
+                            f"got {architecture!r}")
+        if architecture == "cnn" and kernel_size % 2 == 0:
+            # the original padding (k+1)//2-1 shortens the sequence for even k
+            raise UserError(f"discriminator.kernel_size must be odd, got {kernel_size}")
+        if num_members < 1 or channels < 1 or (architecture != "lstm" and layers < 1):
+            raise UserError("discriminator: num_discriminators, channels and layers must be positive")
+        if generators is not None and len(generators) != num_members:
+            raise ValueError(f"need one generator per member ({num_members}), got {len(generators)}")
+        E, C = num_members, channels
+        self.num_members, self.num_features, self.architecture = E, num_features, architecture
+        if architecture == "lstm":
+            self.body = _ConvStack(E, num_features + 1, 1, C, 1, dropout, batch_norm, generators)
+            bound = 1.0 / math.sqrt(C)  # torch.nn.LSTM's init for every weight and bias
+            self.weight_ih = _uniform((E, 4 * C, C), bound, generators)
+            self.weight_hh = _uniform((E, 4 * C, C), bound, generators)
+            self.bias_ih = _uniform((E, 4 * C), bound, generators)
+            self.bias_hh = _uniform((E, 4 * C), bound, generators)
+            head_kernel = 1
+        else:
+            head_kernel = kernel_size if architecture == "cnn" else 1
+            self.body = _ConvStack(
+                E, num_features + 1, layers, C, head_kernel, dropout, batch_norm, generators
+            )
+        self.head_kernel = head_kernel
+        bound = 1.0 / math.sqrt(C * head_kernel)
+        # the head conv weight [E, 1, C, k] without its singleton output dimension
+        self.head_weight = _uniform((E, C, head_kernel), bound, generators)
+        self.head_bias = _uniform((E, 1), bound, generators)
+
+    @classmethod
+    def from_config(
+        cls, config: DiscriminatorConfig, num_features: int, generators: Generators = None
+    ) -> EnsembleDiscriminator:
+        """The ensemble described by ``config`` for ``num_features`` descriptor features."""
+        return cls(
+            config.num_discriminators, num_features, config.architecture, config.layers, config.channels,
+            config.kernel_size, config.dropout, config.batch_norm, generators,
+        )
+
+    def parameters_per_member(self) -> int:
+        """Trainable parameters of one member (all parameters have the member as leading dimension)."""
+        return sum(p.numel() for p in self.parameters()) // self.num_members
+
+    def forward(self, descriptors: torch.Tensor, masks: DropoutMasks | None = None) -> torch.Tensor:
+        """Stepwise logits.
+
+        Args:
+            descriptors: ``[E, B, T, F]`` (member ``e`` scores its own batch ``descriptors[e]``) or
+                ``[B, T, F]`` (every member scores the same batch), in the parameters' dtype and device.
+            masks: draws the dropout masks in training mode (``F.dropout`` and the global RNG when
+                ``None``).
+
+        Returns:
+            ``[E, B, T]`` one logit per member, sample and step.
+        """
+        E = self.num_members
+        shared = descriptors.dim() == 3
+        if descriptors.dim() not in (3, 4) or (not shared and descriptors.shape[0] != E):
+            raise ValueError(
+                f"descriptors must be [B, T, F] or [{E}, B, T, F], got {list(descriptors.shape)}"
+            )
+        if descriptors.shape[-1] != self.num_features:
+            raise ValueError(f"expected {self.num_features} descriptor features, got {descriptors.shape[-1]}")
+        T = descriptors.shape[-2]
+        time = torch.linspace(0.0, 1.0, T, dtype=descriptors.dtype, device=descriptors.device)
+        x = torch.cat([descriptors, time.view(T, 1).expand(*descriptors.shape[:-1], 1)], dim=-1)
+        if not shared:
+            # [E, B, T, F+1] -> [B, T, E*(F+1)]: member e's features in channel block e, as groups=E needs
+            x = x.permute(1, 2, 0, 3).reshape(x.shape[1], T, -1)
+        h = self.body(x, shared, masks)
+        B = h.shape[0]
+        if self.architecture == "lstm":
+            return self._lstm_head(_member_major(h, E), T)
+        # head: per member C -> 1 conv with kernel k as y[..., j] = h @ w[:, :, j] followed by a shifted sum
+        # out[t] = sum_j y[t + j - p, j] (zero padding); one bmm instead of a slow 1-output grouped conv
+        y = torch.bmm(_member_major(h, E), self.head_weight).view(E, B, T, self.head_kernel)
+        p = self.body.padding
+        if p:
+            y = F.pad(y, (0, 0, p, p))
+        # k slices rather than unfold().diagonal(): the same forward cost, a faster backward
+        logits = y[:, :, 0:T, 0]
+        for j in range(1, self.head_kernel):
+            logits = logits + y[:, :, j:j + T, j]
+        return logits + self.head_bias.view(E, 1, 1)
+
+    def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:
+        """``z`` ``[E, B*T, C]`` encoder output (rows ordered ``(b, t)``) -> ``[E, B, T]`` logits, with
+        torch.nn.LSTM's equations."""
+        E, BT, C = z.shape
+        B = BT // T
+        # input projections of all steps at once (bias fused); only the recurrence is sequential
+        bias = (self.bias_ih + self.bias_hh).unsqueeze(1)
+        gates_x = torch.baddbmm(bias, z, self.weight_ih.transpose(1, 2)).view(E, B, T, 4 * C)
+        w_hh = self.weight_hh.transpose(1, 2)  # [E, C, 4C]
+        h = z.new_zeros(E, B, C)
+        c = z.new_zeros(E, B, C)
+        outputs = []
+        for t in range(T):
+            gates = torch.bmm(h, w_hh) + gates_x[:, :, t]
+            # torch.nn.LSTM's gate order i, f, g, o; one sigmoid over all four (g's part unused) is cheaper
+            # than three separate ones
+            act = torch.sigmoid(gates)
+            i, f, o = act[..., :C], act[..., C:2 * C], act[..., 3 * C:]
+            c = f * c + i * torch.tanh(gates[..., 2 * C:3 * C])
+            h = o * torch.tanh(c)
+            outputs.append(h)
+        hs = torch.stack(outputs, dim=2).view(E, B * T, C)
+        logits = torch.baddbmm(self.head_bias.unsqueeze(1), hs, self.head_weight)  # [E, B*T, 1]
+        return logits.view(E, B, T)
+
+    def trajectory_logits(self, descriptors: torch.Tensor, masks: DropoutMasks | None = None) -> torch.Tensor:
+        """``[E, B]``: the sum over steps of :meth:`forward` (the reward the policy update uses)."""
+        return self(descriptors, masks).sum(dim=-1)
