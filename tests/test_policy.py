@@ -107,8 +107,9 @@ def test_surrogate_recovers_an_exact_quadratic():
     )
     surrogate = fit_quadratic_surrogate(x, rewards, means, chols)
     assert surrogate.ok.all()
-    torch.testing.assert_close(surrogate.quadratic, quadratic, atol=1e-8, rtol=1e-8)
-    torch.testing.assert_close(surrogate.linear, linear, atol=1e-8, rtol=1e-8)
+    # float32 normal equations (see fit_quadratic_surrogate): ~6 significant digits
+    assert ((surrogate.quadratic - quadratic).norm() / quadratic.norm()) < 1e-4
+    assert ((surrogate.linear - linear).norm() / linear.norm()) < 1e-4
 
 
 def test_constant_rewards_leave_components_unchanged():

@@ -66,7 +66,10 @@ class DiscriminatorConfig:
     warmup: int = 10
     validation_split: float = 0.1
     #: samples per chunk when the ensemble scores policy samples (speed only, results unchanged)
-    chunk_size: int = 4096
+    chunk_size: int = 512
+    #: precision of the reward pass over all policy samples: ``auto`` (bfloat16 on CPUs with AMX, else
+    #: float32), ``float32`` or ``bfloat16``; training is always float32
+    reward_precision: str = "auto"
 
 
 @dataclass

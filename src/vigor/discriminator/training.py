@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from copy import deepcopy
 from collections.abc import Iterable
 
 import numpy as np
@@ -171,6 +172,19 @@ def _generator(seed: int, *stream: int) -> torch.Generator:
     return torch.Generator().manual_seed(_derived_seed(seed, *stream))
 
 
+def resolve_reward_precision(precision: str, device: torch.device) -> torch.dtype:
+    """``float32``, ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX),
+    where it makes the reward pass about 3x faster; float32 elsewhere (emulated bfloat16 is slow)."""
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if precision != "auto":
+        raise UserError(f"--set discriminator.reward_precision={precision!r}: choose auto, float32 or bfloat16")
+    native = device.type == "cpu" and getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+    return torch.bfloat16 if native else torch.float32
+
+
 class DiscriminatorEnsemble:
     """The ``E`` discriminators of VIGOR: network, optimiser and training, warm-started across calls.
 
@@ -210,6 +224,7 @@ class DiscriminatorEnsemble:
         self.shuffle_generators = [_generator(seed, 1, e) for e in range(E)]
         self.dropout_masks = DropoutMasks(_derived_seed(seed, 2), self.device)
         self.num_fits = 0
+        self._bf16_copy: tuple[int, torch.nn.Module] | None = None
         #: ``[E]`` per-member values of the last :meth:`fit` (the returned metrics are their means)
         self.member_metrics: dict[str, torch.Tensor] = {}
 
@@ -418,13 +433,25 @@ class DiscriminatorEnsemble:
         x = torch.as_tensor(descriptors)
         out_device = x.device
         x = self._prepare(x, "descriptors", 3)
-        self.network.eval()
+        network = self._inference_network()
+        dtype = next(network.parameters()).dtype
         # only the [E, chunk] trajectory logits are kept; the sums over T and E are taken in float64
-        chunks = [self.network(x[i:i + self.config.chunk_size]).double().sum(-1).mean(0)
+        chunks = [network(x[i:i + self.config.chunk_size].to(dtype)).double().sum(-1).mean(0)
                   for i in range(0, x.shape[0], self.config.chunk_size)]
         if not chunks:
             return torch.zeros(0, dtype=torch.float64, device=out_device)
         return torch.cat(chunks).to(out_device)
+
+    def _inference_network(self) -> torch.nn.Module:
+        """The network in eval mode, in the reward precision: a bfloat16 copy (cached until the next fit)
+        where ``reward_precision`` asks for it, else the float32 network itself."""
+        if resolve_reward_precision(self.config.reward_precision, self.device) == torch.float32:
+            self.network.eval()
+            return self.network
+        if self._bf16_copy is None or self._bf16_copy[0] != self.num_fits:
+            copy = deepcopy(self.network).to(torch.bfloat16).eval()
+            self._bf16_copy = (self.num_fits, copy)
+        return self._bf16_copy[1]
 
     # ------------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

@@ -65,26 +65,27 @@ def fit_quadratic_surrogate(
     white = torch.linalg.solve_triangular(chol, (samples - mean[:, None, :]).transpose(-1, -2), upper=False)
     white = white.transpose(-1, -2)  # [B, S, D]
     rows, cols = torch.triu_indices(D, D)
-    # Products z_i z_{j>=i}, built row by row of the upper triangle (much faster than fancy indexing).
-    features = torch.cat([white[:, :, i : i + 1] * white[:, :, i:] for i in range(D)] + [white], dim=-1)
     reward_mean = rewards.mean(1, keepdim=True)
     reward_std = rewards.std(1, keepdim=True)
     constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
-    targets = (rewards - reward_mean) / torch.where(
-        constant[:, None], torch.ones_like(reward_std), reward_std
-    )
+    targets = (rewards - reward_mean) / torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
 
-    # Standardised, centred normal equations from the raw Gram matrix (no standardised copy of the
-    # features): centring decouples the intercept, so it is not solved for. Features are O(1) in
-    # whitened coordinates, so the centring by subtraction loses no precision in float64.
-    feature_mean = features.mean(1)  # [B, P]
-    gram = features.transpose(-1, -2) @ features - S * feature_mean[:, :, None] * feature_mean[:, None, :]
-    feature_std = torch.sqrt(torch.diagonal(gram, dim1=-2, dim2=-1).clamp_min(1e-300) / (S - 1))  # [B, P]
-    gram = gram / (feature_std[:, :, None] * feature_std[:, None, :])
+    # The normal equations are formed and solved in float32: the Gram matrix is the most expensive step
+    # of the policy update, and standardised quadratic features of whitened samples are well conditioned
+    # (condition ~1e2 for 512 samples, 351 features), so the coefficients keep ~6 digits -- far below the
+    # Monte-Carlo error of the fit. Whitening and the map back to parameter space stay in float64.
+    white32 = white.float()
+    # Products z_i z_{j>=i}, built row by row of the upper triangle (much faster than fancy indexing).
+    features = torch.cat([white32[:, :, i : i + 1] * white32[:, :, i:] for i in range(D)] + [white32], dim=-1)
+    # Centring decouples the intercept, so it is not solved for; the ridge acts on standardised features.
+    centred = features - features.mean(1, keepdim=True)  # [B, S, P]
+    feature_std = centred.square().sum(1).div(S - 1).sqrt().clamp_min(1e-30)  # [B, P]
+    standardised = centred / feature_std[:, None, :]
+    gram = standardised.transpose(-1, -2) @ standardised
     gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
-    rhs = (features.transpose(-1, -2) @ targets[..., None])[..., 0] / feature_std  # targets are centred
-    theta, info = torch.linalg.solve_ex(gram, rhs[..., None])
-    theta = theta[..., 0] / feature_std  # undo the feature scaling, [B, P]
+    rhs = standardised.transpose(-1, -2) @ targets.float()[..., None]
+    theta, info = torch.linalg.solve_ex(gram, rhs)
+    theta = (theta[..., 0] / feature_std).to(samples.dtype)  # undo the feature scaling, [B, P]
 
     num_quadratic = rows.numel()
     upper = torch.zeros(B, D, D, dtype=samples.dtype, device=samples.device)
