@@ -1,0 +1,56 @@
+"""Median time of one VIGOR iteration and its phases, with the paper's settings for a task.
+
+    python benchmarks/iteration.py planar-reacher --iterations 30
+
+Runs `vigor train` in-process into a temporary run directory and reads back `timings.csv`; the first
+iterations (warm-up: imports, allocator, first discriminator fits) are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import statistics
+import tempfile
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+from vigor.config import resolve_config  # noqa: E402
+from vigor.demos import load_demos  # noqa: E402
+from vigor.methods import METHODS  # noqa: E402
+from vigor.methods.common import split_data  # noqa: E402
+from vigor.runs import RunDirectory  # noqa: E402
+from vigor.tasks import get_task  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("task")
+    parser.add_argument("--iterations", type=int, default=30)
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    args = parser.parse_args()
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    config = resolve_config(args.task, "vigor", None, args.overrides, iterations=args.iterations + args.warmup)
+    task = get_task(config.task, config.descriptor)
+    data = split_data(config, task, load_demos(config.data.demos, task), "built-in demonstrations")
+    with tempfile.TemporaryDirectory() as directory:
+        run = RunDirectory(directory)
+        run.write_config(config)
+        METHODS["vigor"](config, task, data, run)
+        with open(os.path.join(directory, "timings.csv"), newline="") as handle:
+            rows = list(csv.DictReader(handle))[args.warmup :]
+    print(f"{args.task}: median of {len(rows)} iterations (after {args.warmup} warm-up), "
+          f"{torch.get_num_threads()} torch thread(s)")
+    for column in rows[0]:
+        if column == "iteration":
+            continue
+        values = [float(r[column]) for r in rows if r[column] != ""]
+        print(f"  {column:24s} {statistics.median(values):7.3f} s   (min {min(values):.3f}, max {max(values):.3f})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Best-component ranking, per-component sorting and the versatility measure."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from vigor.evaluation import (
+    best_component,
+    count_distinct,
+    distinct_solutions,
+    evaluate_expert,
+    evaluate_policies,
+    sorted_components,
+    split_summary,
+)
+from vigor.policy.gmm import GaussianMixtures
+from vigor.tasks import get_task
+
+
+def test_best_component_is_per_metric():
+    success = np.array([[0.1, 0.9, 0.5], [1.0, 0.0, 0.2]])
+    distance = np.array([[0.3, 0.5, 0.1], [0.0, 2.0, 1.0]])
+    np.testing.assert_allclose(best_component(success, "success_rate"), [0.9, 1.0])
+    np.testing.assert_allclose(best_component(distance, "distance_to_boundary"), [0.1, 0.0])
+    np.testing.assert_allclose(sorted_components(success, "success_rate"), [0.95, 0.35, 0.05])
+    np.testing.assert_allclose(sorted_components(distance, "distance_to_boundary"), [0.05, 0.65, 1.25])
+
+
+def straight_paths(offsets):
+    t = np.linspace(0, 1, 10)
+    return np.stack([np.stack([t, np.full_like(t, y)], -1) for y in offsets])  # [K, T, 2]
+
+
+def test_count_distinct_exact_search():
+    # Paths at heights 0, 0.6, 1.2, 2.4 with threshold 1: {0, 1.2, 2.4} is the largest distinct set.
+    paths = straight_paths([0.0, 0.6, 1.2, 2.4])
+    assert count_distinct(np.ones(4), paths, threshold=1.0) == 3
+    # Greedy in index order would take 0.5 and 2.4 only; the exact search finds {0, 1.2, 2.4}.
+    paths = straight_paths([0.5, 0.0, 1.2, 2.4, 1.6])
+    assert count_distinct(np.ones(5), paths, threshold=1.0) == 3
+    # Unsuccessful components do not count.
+    assert count_distinct(np.array([1.0, 0.4, 0.0, 1.0, 0.0]), paths, threshold=1.0) == 2
+    assert count_distinct(np.zeros(5), paths, threshold=1.0) == 0
+    assert count_distinct(np.array([0.0, 0.6, 0, 0, 0]), paths, threshold=1.0) == 1
+
+
+def test_distinct_solutions_averages_contexts():
+    paths = np.stack([straight_paths([0.0, 2.0]), straight_paths([0.0, 0.5])])
+    assert distinct_solutions(np.ones((2, 2)), paths, threshold=1.0) == 1.5
+
+
+def test_policy_evaluation_of_expert_like_components():
+    """Components centred on expert demonstrations succeed; their summary reflects it."""
+    task = get_task("planar-reacher")
+    contexts = task.sample_contexts(2, np.random.default_rng(0))
+    demos = task.expert(contexts, 3, np.random.default_rng(1))
+    means = torch.as_tensor(demos.weights)  # [2, 3, 25]: one component per demonstration
+    chols = 1e-3 * torch.eye(25, dtype=torch.float64).expand(2, 3, 25, 25).clone()
+    evaluation = evaluate_policies(task, GaussianMixtures(means, chols), contexts, 20, torch.Generator().manual_seed(0))
+    assert evaluation.component_metrics["success_rate"].shape == (2, 3)
+    assert evaluation.sample_paths.shape == (2, 3, 20, 30, 2)
+    summary = split_summary(task, evaluation)
+    assert summary["success_rate"] == 1.0
+    assert summary["success_rate_per_component"] == [1.0, 1.0, 1.0]
+    assert summary["distinct_solutions"] == 3.0
+    expert = evaluate_expert(task, task.promp.rollout(demos.weights), contexts)
+    assert expert["success_rate"] == 1.0 and expert["distinct_solutions"] == 3.0
