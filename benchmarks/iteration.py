@@ -34,7 +34,9 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-    config = resolve_config(args.task, "vigor", None, args.overrides, iterations=args.iterations + args.warmup)
+    config = resolve_config(
+        args.task, "vigor", None, args.overrides, iterations=args.iterations + args.warmup
+    )
     task = get_task(config.task, config.descriptor)
     data = split_data(config, task, load_demos(config.data.demos, task), "built-in demonstrations")
     with tempfile.TemporaryDirectory() as directory:
@@ -43,13 +45,17 @@ def main() -> None:
         METHODS["vigor"](config, task, data, run)
         with open(os.path.join(directory, "timings.csv"), newline="") as handle:
             rows = list(csv.DictReader(handle))[args.warmup :]
-    print(f"{args.task}: median of {len(rows)} iterations (after {args.warmup} warm-up), "
-          f"{torch.get_num_threads()} torch thread(s)")
+    print(
+        f"{args.task}: median of {len(rows)} iterations (after {args.warmup} warm-up), "
+        f"{torch.get_num_threads()} torch thread(s)"
+    )
     for column in rows[0]:
         if column == "iteration":
             continue
         values = [float(r[column]) for r in rows if r[column] != ""]
-        print(f"  {column:24s} {statistics.median(values):7.3f} s   (min {min(values):.3f}, max {max(values):.3f})")
+        print(
+            f"  {column:24s} {statistics.median(values):7.3f} s   (min {min(values):.3f}, max {max(values):.3f})"
+        )
 
 
 if __name__ == "__main__":

@@ -57,7 +57,9 @@ def test_policy_evaluation_of_expert_like_components():
     demos = task.expert(contexts, 3, np.random.default_rng(1))
     means = torch.as_tensor(demos.weights)  # [2, 3, 25]: one component per demonstration
     chols = 1e-3 * torch.eye(25, dtype=torch.float64).expand(2, 3, 25, 25).clone()
-    evaluation = evaluate_policies(task, GaussianMixtures(means, chols), contexts, 20, torch.Generator().manual_seed(0))
+    evaluation = evaluate_policies(
+        task, GaussianMixtures(means, chols), contexts, 20, torch.Generator().manual_seed(0)
+    )
     assert evaluation.component_metrics["success_rate"].shape == (2, 3)
     assert evaluation.sample_paths.shape == (2, 3, 20, 30, 2)
     summary = split_summary(task, evaluation)

@@ -16,18 +16,25 @@ import yaml
 
 # Small but complete runs: every phase of Algorithm 1 runs, with fewer samples and contexts.
 SMALL = [
-    "--set", "policy.samples_per_component=400",
-    "--set", "evaluation.samples_per_component=20",
-    "--set", "data.num_train_contexts=3",
-    "--set", "data.num_test_contexts=2",
-    "--set", "policy.num_components=2",
-    "--set", "discriminator.num_discriminators=2",
+    "--set",
+    "policy.samples_per_component=400",
+    "--set",
+    "evaluation.samples_per_component=20",
+    "--set",
+    "data.num_train_contexts=3",
+    "--set",
+    "data.num_test_contexts=2",
+    "--set",
+    "policy.num_components=2",
+    "--set",
+    "discriminator.num_discriminators=2",
 ]
 
 
 def vigor(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vigor.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "vigor.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=timeout
+    )
 
 
 def rows_without_wall_time(path: Path) -> list[dict[str, str]]:
@@ -43,8 +50,9 @@ def summary_without_wall_time(path: Path) -> dict:
 
 def test_run_directory_contract_and_same_seed_same_metrics(tmp_path):
     for name in ("a", "b"):
-        result = vigor("train", "planar-reacher", "--iterations", "3", "--seed", "7", "--out", name, *SMALL,
-                       cwd=tmp_path)
+        result = vigor(
+            "train", "planar-reacher", "--iterations", "3", "--seed", "7", "--out", name, *SMALL, cwd=tmp_path
+        )
         assert result.returncode == 0, result.stderr
     run = tmp_path / "a"
     config = yaml.safe_load((run / "config.yaml").read_text())
@@ -52,8 +60,14 @@ def test_run_directory_contract_and_same_seed_same_metrics(tmp_path):
     assert "vigor_version" in config and config["policy"]["num_components"] == 2
     rows = rows_without_wall_time(run / "metrics.csv")
     assert [r["iteration"] for r in rows] == ["0", "1", "2"]
-    for column in ("test/success_rate", "test/distance_to_boundary", "discriminator/loss",
-                   "discriminator/accuracy", "train/success_rate", "policy/failed_duals"):
+    for column in (
+        "test/success_rate",
+        "test/distance_to_boundary",
+        "discriminator/loss",
+        "discriminator/accuracy",
+        "train/success_rate",
+        "policy/failed_duals",
+    ):
         assert column in rows[0]
     assert rows == rows_without_wall_time(tmp_path / "b" / "metrics.csv")
     summary = json.loads((run / "summary.json").read_text())
@@ -67,7 +81,9 @@ def test_run_directory_contract_and_same_seed_same_metrics(tmp_path):
     assert (run / "checkpoints" / "state.pt").is_file()
     for plot in ("train_policies.png", "test_policies.png", "learning_curves.png"):
         assert (run / "plots" / plot).stat().st_size > 1000
-    assert summary_without_wall_time(run / "summary.json") == summary_without_wall_time(tmp_path / "b" / "summary.json")
+    assert summary_without_wall_time(run / "summary.json") == summary_without_wall_time(
+        tmp_path / "b" / "summary.json"
+    )
 
 
 def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
@@ -76,8 +92,13 @@ def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
     assert reference.returncode == 0, reference.stderr
 
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    process = subprocess.Popen([sys.executable, "-m", "vigor.cli", *args, "--out", "killed"], cwd=tmp_path,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "vigor.cli", *args, "--out", "killed"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
     metrics = tmp_path / "killed" / "metrics.csv"
     deadline = time.time() + 240
     while time.time() < deadline:  # kill once a few iterations are done, mid-way through the run
@@ -91,27 +112,32 @@ def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
     resumed = vigor("train", "planar-reacher", "--resume", "killed", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
     assert summary_without_wall_time(tmp_path / "killed" / "summary.json") == summary_without_wall_time(
-        tmp_path / "full" / "summary.json")
+        tmp_path / "full" / "summary.json"
+    )
     assert rows_without_wall_time(metrics) == rows_without_wall_time(tmp_path / "full" / "metrics.csv")
 
 
-@pytest.mark.parametrize("switch", [
-    "descriptor=angles",
-    "descriptor=linkwise",
-    "discriminator.architecture=mlp",
-    "discriminator.architecture=lstm",
-    "discriminator.loss=trajectory",
-    "discriminator.layers=3",
-    "discriminator.channels=16",
-    "discriminator.num_discriminators=1",
-    "policy.num_components=1",
-    "data.num_train_contexts=2",
-    "data.demos_per_context=2",
-    "data.demonstrations=raw",
-])
+@pytest.mark.parametrize(
+    "switch",
+    [
+        "descriptor=angles",
+        "descriptor=linkwise",
+        "discriminator.architecture=mlp",
+        "discriminator.architecture=lstm",
+        "discriminator.loss=trajectory",
+        "discriminator.layers=3",
+        "discriminator.channels=16",
+        "discriminator.num_discriminators=1",
+        "policy.num_components=1",
+        "data.num_train_contexts=2",
+        "data.demos_per_context=2",
+        "data.demonstrations=raw",
+    ],
+)
 def test_ablation_switches_run(tmp_path, switch):
-    result = vigor("train", "planar-reacher", "--iterations", "2", "--out", "run", *SMALL, "--set", switch,
-                   cwd=tmp_path)
+    result = vigor(
+        "train", "planar-reacher", "--iterations", "2", "--out", "run", *SMALL, "--set", switch, cwd=tmp_path
+    )
     assert result.returncode == 0, result.stderr
     key, value = switch.split("=")
     config = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
