@@ -53,9 +53,8 @@ def main() -> None:
         if column == "iteration":
             continue
         values = [float(r[column]) for r in rows if r[column] != ""]
-        print(
-            f"  {column:24s} {statistics.median(values):7.3f} s   (min {min(values):.3f}, max {max(values):.3f})"
-        )
+        median = statistics.median(values)
+        print(f"  {column:24s} {median:7.3f} s   (min {min(values):.3f}, max {max(values):.3f})")
 
 
 if __name__ == "__main__":
