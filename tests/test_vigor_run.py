@@ -79,6 +79,12 @@ def test_run_directory_contract_and_same_seed_same_metrics(tmp_path):
             assert key in summary[split]
     assert summary["expert"]["success_rate"] == 1.0
     assert (run / "checkpoints" / "state.pt").is_file()
+    evaluated = vigor("evaluate", "a", cwd=tmp_path)
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert "success_rate" in evaluated.stdout
+    (run / "plots" / "test_policies.png").unlink()
+    plotted = vigor("plot", "a", cwd=tmp_path)
+    assert plotted.returncode == 0, plotted.stderr
     for plot in ("train_policies.png", "test_policies.png", "learning_curves.png"):
         assert (run / "plots" / plot).stat().st_size > 1000
     assert summary_without_wall_time(run / "summary.json") == summary_without_wall_time(
