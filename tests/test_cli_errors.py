@@ -111,3 +111,8 @@ def test_missing_config_file_and_run_dir(tmp_path):
     )
     assert_one_line_error(vigor("evaluate", "no_run", cwd=tmp_path), "no_run")
     assert_one_line_error(vigor("demos", "show", "missing.npz", cwd=tmp_path), "missing.npz")
+
+
+def test_existing_run_directory_is_not_overwritten(tmp_path):
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    assert_one_line_error(vigor("train", "planar-reacher", "--out", "run", cwd=tmp_path), "run", "--resume")

@@ -109,6 +109,8 @@ def train(
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
+        if (run.path / "metrics.csv").exists() or (run.path / "checkpoints").exists():
+            raise UserError(f"{out}: already holds a run; continue it with --resume or choose another --out")
     task_, data = _setup_run(resolved)
     run.write_config(resolved)
 
