@@ -52,7 +52,7 @@ def plot_planar_policies(
         for k in range(means.shape[0]):
             colour = COLOURS[k % len(COLOURS)]
             for sample in sample_paths[k, :max_samples]:
-                ax.plot(sample[:, 0], sample[:, 1], color=colour, alpha=0.08, linewidth=0.6)
+                ax.plot(sample[:, 0], sample[:, 1], color=colour, alpha=0.15, linewidth=0.6)
             ax.plot(means[k, :, 0], means[k, :, 1], color=colour, linewidth=2.0, path_effects=outline)
         for i, (x, y) in enumerate(context.reshape(2, 2)):
             ax.add_patch(plt.Circle((x, y), radius, fill=False, color="black", linewidth=1.2))
