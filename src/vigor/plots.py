@@ -71,7 +71,7 @@ def plot_policy_paths(task, evaluation, contexts: np.ndarray, path: Path, title:
     fig, axes = _grid(count)
     success = evaluation.component_metrics["success_rate"]
     titles = [
-        f"context {i}: success per component " + " ".join(f"{s:.2f}" for s in success[i])
+        f"context {i}\nsuccess per component: " + " ".join(f"{s:.2f}" for s in success[i])
         for i in range(count)
     ]
     task.plot_policies(
