@@ -154,8 +154,7 @@ def evaluate(
     samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
 ) -> None:
     """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
-    from vigor.evaluation import evaluate_expert, split_summary
-    from vigor.methods.common import evaluate_splits
+    from vigor.methods.common import build_summary, evaluate_splits
     from vigor.methods.vigor import final_policies
     from vigor.runs import RunDirectory
 
@@ -170,9 +169,7 @@ def evaluate(
     except FileNotFoundError:
         raise UserError(f"{run_dir}: no checkpoint to evaluate") from None
     _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
-    summary = {"task": config.task, "method": config.method, "seed": config.seed}
-    summary.update({split: split_summary(task, evaluation) for split, evaluation in splits.items()})
-    summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
+    summary = build_summary(config, task, data, splits)
     _print_summary(summary)
 
 
@@ -180,9 +177,8 @@ def evaluate(
 @user_errors
 def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Redraw the plots of a run from its last checkpoint into RUN_DIR/plots."""
-    from vigor.methods.common import evaluate_splits
+    from vigor.methods.common import evaluate_splits, write_plots
     from vigor.methods.vigor import final_policies
-    from vigor.plots import plot_learning_curves, plot_policy_paths
     from vigor.runs import RunDirectory
 
     _threads()
@@ -194,16 +190,7 @@ def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> N
     except FileNotFoundError:
         raise UserError(f"{run_dir}: no checkpoint to plot") from None
     _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
-    run.plots.mkdir(parents=True, exist_ok=True)
-    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
-        plot_policy_paths(
-            task,
-            splits[split],
-            contexts,
-            run.plots / f"{split}_policies.png",
-            title=f"{config.method} on {config.task}: {split} contexts",
-        )
-    plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
+    write_plots(run, config, task, data, splits)
     console.print(f"plots written to {run.plots}")
 
 

@@ -18,8 +18,12 @@ Batching over members:
   input is never repeated ``E`` times. Convolutions run as ``conv2d`` on ``[B, channels, 1, T]`` tensors in
   the channels-last memory format, which is exactly the memory layout of a ``[B, T, channels]`` tensor
   (no transposes of the input) and the layout oneDNN's fast CPU kernels want (about 2x faster than
-  ``conv1d`` on one core, measured). The 1-output head is a batched matmul plus ``k`` shifted adds, because
-  a grouped convolution with one output channel per group is slow on CPU.
+  ``conv1d`` on one core, measured). Without autograd (reward and validation passes) on the CPU, each
+  convolution runs with its LeakyReLU fused into the oneDNN kernel (see :func:`_conv_leaky_relu`). The
+  1-output head is one matmul of the ``[B*T, E*C]`` activations (a free view of channels-last) with a
+  block-diagonal ``[E*C, E*k]`` matrix of the members' taps, plus ``k`` shifted adds: a grouped
+  convolution with one output channel per group is slow on CPU, and a per-member ``bmm`` would need a
+  strided member-major view that oneDNN copies first.
 * ``lstm``: a per-step encoder block (Linear -> LeakyReLU -> [BN] -> [Dropout], run as the 1x1-conv stack
   above), a single-layer LSTM with stacked member weights (a hand-written cell, one ``bmm`` per step,
   identical in its equations and initialisation to ``torch.nn.LSTM``), and a per-step Linear decoder.
@@ -115,6 +119,36 @@ class DropoutMasks:
             self._torch.set_state(state["torch"])
 
 
+def _fused_conv_available() -> bool:
+    try:
+        return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+    except (AttributeError, RuntimeError):  # an unusual build without the mkldnn operator namespace
+        return False
+
+
+_FUSED_CONV = _fused_conv_available()
+
+
+def _conv_leaky_relu(
+    h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, padding: int, groups: int
+) -> torch.Tensor:
+    """``leaky_relu(conv2d(h, weight, bias))`` over ``[B, c, 1, T]`` with padding ``(0, padding)``.
+
+    Without autograd on the CPU this is ONE oneDNN call with the activation as a post-op (the operator
+    inductor uses; it has no backward, hence only without autograd): the activation is applied to the
+    float32 accumulators before the result is stored, which saves a pass over the output (in bfloat16,
+    where element-wise ops are slow, the fused pair is about 3x faster than conv2d + leaky_relu_) and
+    rounds to bfloat16 only once. In float32 the result is the same as the unfused pair.
+    """
+    if _FUSED_CONV and h.device.type == "cpu" and not torch.is_grad_enabled():
+        return torch.ops.mkldnn._convolution_pointwise(
+            h, weight, bias, [0, padding], [1, 1], [1, 1], groups, "leaky_relu", [NEGATIVE_SLOPE], ""
+        )
+    h = F.conv2d(h, weight, bias, padding=(0, padding), groups=groups)
+    # in place: the conv output is not needed by its backward, and a fresh tensor costs a pass
+    return F.leaky_relu_(h, NEGATIVE_SLOPE)
+
+
 def _dropout(h: torch.Tensor, p: float, masks: DropoutMasks | None) -> torch.Tensor:
     """Element-wise dropout with probability ``p`` (``nn.Dropout`` semantics).
 
@@ -166,9 +200,7 @@ class _ConvStack(nn.Module):
         for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             groups = 1 if layer == 0 and shared else E
             w = weight.reshape(E * weight.shape[1], weight.shape[2], 1, weight.shape[3])
-            h = F.conv2d(h, w, bias.reshape(-1), padding=(0, self.padding), groups=groups)
-            # in place: the conv output is not needed by its backward, and a fresh tensor costs a pass
-            h = F.leaky_relu_(h, NEGATIVE_SLOPE)
+            h = _conv_leaky_relu(h, w, bias.reshape(-1), self.padding, groups)
             if self.batch_norm:
                 # per channel over (B, T): channel block e only sees member e's samples, so the statistics
                 # are per member even though the members share one batch_norm call
@@ -275,6 +307,30 @@ class EnsembleDiscriminator(nn.Module):
         Returns:
             ``[E, B, T]`` one logit per member, sample and step.
         """
+        h = self._features(descriptors, masks)
+        T = descriptors.shape[-2]
+        if self.architecture == "lstm":
+            return self._lstm_head(_member_major(h, self.num_members), T)
+        # head: per member C -> 1 conv with kernel k as y[..., j] = h @ w[:, :, j] followed by a shifted sum
+        # out[t] = sum_j y[t + j - p, j] (zero padding)
+        E, B, k = self.num_members, h.shape[0], self.head_kernel
+        y = self._head_taps(h, self._head_block()).view(B, T, E, k)
+        p = self.body.padding
+        if p:
+            y = F.pad(y, (0, 0, 0, 0, p, p))
+        # k slices rather than unfold().diagonal(): the same forward cost, a faster backward
+        logits = y[:, 0:T, :, 0]
+        for j in range(1, k):
+            logits = logits + y[:, j:j + T, :, j]
+        return logits.permute(2, 0, 1) + self.head_bias.view(E, 1, 1)  # [B, T, E] -> [E, B, T] (a view)
+
+    def _features(self, descriptors: torch.Tensor, masks: DropoutMasks | None) -> torch.Tensor:
+        """The body's output ``[B, E*C, 1, T]`` for the input of :meth:`forward`."""
+        return self.body(self._inputs(descriptors), descriptors.dim() == 3, masks)
+
+    def _inputs(self, descriptors: torch.Tensor) -> torch.Tensor:
+        """Checks the input of :meth:`forward` and adds the timestamp: ``[B, T, F+1]`` (shared input) or
+        ``[B, T, E*(F+1)]`` (member-major features)."""
         E = self.num_members
         shared = descriptors.dim() == 3
         if descriptors.dim() not in (3, 4) or (not shared and descriptors.shape[0] != E):
@@ -289,21 +345,56 @@ class EnsembleDiscriminator(nn.Module):
         if not shared:
             # [E, B, T, F+1] -> [B, T, E*(F+1)]: member e's features in channel block e, as groups=E needs
             x = x.permute(1, 2, 0, 3).reshape(x.shape[1], T, -1)
-        h = self.body(x, shared, masks)
-        B = h.shape[0]
+        return x
+
+    def _head_block(self) -> torch.Tensor:
+        """``[E*C, E*k]`` block-diagonal: member ``e``'s tap ``j`` at rows ``e*C ..``, column ``e*k + j``
+        (zeros elsewhere), so that one matmul applies every member's head taps."""
+        E, C, k = self.head_weight.shape
+        eye = torch.eye(E, dtype=self.head_weight.dtype, device=self.head_weight.device)
+        # [E, C, 1, k] * [E, 1, E, 1] -> [E, C, E, k]: differentiable, and only E*C*E*k elements
+        return (self.head_weight.unsqueeze(2) * eye.view(E, 1, E, 1)).reshape(E * C, E * k)
+
+    @staticmethod
+    def _head_taps(h: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+        """``[B, E*C, 1, T]`` channels-last body output -> ``[B*T, E*k]``: ``h_e[b, t] @ w_e[:, j]`` at
+        column ``e*k + j``."""
+        B, EC, _, T = h.shape
+        # channels-last [B, E*C, 1, T] is [B, T, E*C] in memory: the reshape is a view
+        return h.permute(0, 2, 3, 1).reshape(B * T, EC) @ block
+
+    @torch.no_grad()
+    def mean_trajectory_logits(self, descriptors: torch.Tensor, chunk_size: int) -> torch.Tensor:
+        """``[N, T, F]`` -> ``[N]`` float64: the mean over members of the summed stepwise logits, i.e.
+        ``trajectory_logits(descriptors).mean(0)`` (the VIGOR reward), in chunks of ``chunk_size`` samples
+        and without ever building the stepwise logits.
+
+        Summed over the steps, tap ``j`` of the head reaches the sum through every step ``s`` whose
+        shifted position ``s - j + p`` lies inside the sequence, so the sum is a masked sum of the tap
+        products ``y[b, s, e, j]``: one float32 matrix-vector product per chunk instead of ``k`` shifted
+        adds and a sum (in bfloat16 the adds would also round). Everything that does not depend on the
+        samples is built once, outside the chunk loop (at 512 samples a chunk is only a few ms). The LSTM
+        (not a convolution head) takes the stepwise route.
+        """
+        N, T = descriptors.shape[0], descriptors.shape[-2]
         if self.architecture == "lstm":
-            return self._lstm_head(_member_major(h, E), T)
-        # head: per member C -> 1 conv with kernel k as y[..., j] = h @ w[:, :, j] followed by a shifted sum
-        # out[t] = sum_j y[t + j - p, j] (zero padding); one bmm instead of a slow 1-output grouped conv
-        y = torch.bmm(_member_major(h, E), self.head_weight).view(E, B, T, self.head_kernel)
-        p = self.body.padding
-        if p:
-            y = F.pad(y, (0, 0, p, p))
-        # k slices rather than unfold().diagonal(): the same forward cost, a faster backward
-        logits = y[:, :, 0:T, 0]
-        for j in range(1, self.head_kernel):
-            logits = logits + y[:, :, j:j + T, j]
-        return logits + self.head_bias.view(E, 1, 1)
+            chunks = [self.trajectory_logits(descriptors[i:i + chunk_size]).double().mean(0)
+                      for i in range(0, N, chunk_size)]
+            return torch.cat(chunks) if chunks else descriptors.new_zeros(0, dtype=torch.float64)
+        x = self._inputs(descriptors)
+        E, C, k = self.head_weight.shape
+        block = self._head_block()
+        padding = self.body.padding
+        steps = torch.arange(T, device=x.device).view(T, 1) - torch.arange(k, device=x.device) + padding
+        inside = (steps >= 0) & (steps < T)  # [s, j]
+        # [s, e, j] in the column order of the tap products, with the member mean's 1/E folded in
+        window = inside.view(T, 1, k).expand(T, E, k).reshape(-1).float() / E
+        total = torch.empty(N, device=x.device)
+        for i in range(0, N, chunk_size):
+            h = self.body(x[i:i + chunk_size], True, None)
+            y = self._head_taps(h, block).view(h.shape[0], T * E * k).float()
+            torch.mv(y, window, out=total[i:i + h.shape[0]])
+        return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:
         """``z`` ``[E, B*T, C]`` encoder output (rows ordered ``(b, t)``) -> ``[E, B, T]`` logits, with

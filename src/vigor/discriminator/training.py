@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from copy import deepcopy
 from collections.abc import Iterable
+from copy import deepcopy
 
 import numpy as np
 import torch
@@ -180,7 +180,9 @@ def resolve_reward_precision(precision: str, device: torch.device) -> torch.dtyp
     if precision == "bfloat16":
         return torch.bfloat16
     if precision != "auto":
-        raise UserError(f"--set discriminator.reward_precision={precision!r}: choose auto, float32 or bfloat16")
+        raise UserError(
+            f"--set discriminator.reward_precision={precision!r}: choose auto, float32 or bfloat16"
+        )
     native = device.type == "cpu" and getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
     return torch.bfloat16 if native else torch.float32
 
@@ -435,12 +437,7 @@ class DiscriminatorEnsemble:
         x = self._prepare(x, "descriptors", 3)
         network = self._inference_network()
         dtype = next(network.parameters()).dtype
-        # only the [E, chunk] trajectory logits are kept; the sums over T and E are taken in float64
-        chunks = [network(x[i:i + self.config.chunk_size].to(dtype)).double().sum(-1).mean(0)
-                  for i in range(0, x.shape[0], self.config.chunk_size)]
-        if not chunks:
-            return torch.zeros(0, dtype=torch.float64, device=out_device)
-        return torch.cat(chunks).to(out_device)
+        return network.mean_trajectory_logits(x.to(dtype), self.config.chunk_size).to(out_device)
 
     def _inference_network(self) -> torch.nn.Module:
         """The network in eval mode, in the reward precision: a bfloat16 copy (cached until the next fit)

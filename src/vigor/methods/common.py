@@ -158,6 +158,41 @@ def evaluate_splits(
     return row, splits
 
 
+def build_summary(
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    splits: dict[str, PolicyEvaluation],
+    wall_time_s: float | None = None,
+) -> dict[str, object]:
+    """The ``summary.json`` content: run identity, wall time (when given), each split, and the experts."""
+    summary: dict[str, object] = {
+        "task": config.task,
+        "method": config.method,
+        "seed": config.seed,
+        "iterations": config.iterations,
+    }
+    if wall_time_s is not None:
+        summary["wall_time_s"] = wall_time_s
+    for split, evaluation in splits.items():
+        summary[split] = split_summary(task, evaluation)
+    summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
+    return summary
+
+
+def write_plots(
+    run: RunDirectory, config: Config, task: Task, data: ExperimentData, splits: dict[str, PolicyEvaluation]
+) -> None:
+    """The task figure of each split's final policies and the learning curves, into ``run.plots``."""
+    from vigor.plots import plot_learning_curves, plot_policy_paths
+
+    run.plots.mkdir(parents=True, exist_ok=True)
+    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
+        title = f"{config.method} on {config.task}: {split} contexts"
+        plot_policy_paths(task, splits[split], contexts, run.plots / f"{split}_policies.png", title=title)
+    plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
+
+
 def write_results(
     run: RunDirectory,
     config: Config,
@@ -166,28 +201,8 @@ def write_results(
     splits: dict[str, PolicyEvaluation],
     wall_time_s: float,
 ) -> dict[str, object]:
-    """Write ``summary.json`` and the task plots of the final policies; return the summary."""
-    from vigor.plots import plot_learning_curves, plot_policy_paths
-
-    summary: dict[str, object] = {
-        "task": config.task,
-        "method": config.method,
-        "seed": config.seed,
-        "iterations": config.iterations,
-        "wall_time_s": wall_time_s,
-    }
-    for split, evaluation in splits.items():
-        summary[split] = split_summary(task, evaluation)
-    summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
+    """Write ``summary.json`` and the plots of the final policies; return the summary."""
+    summary = build_summary(config, task, data, splits, wall_time_s)
     run.write_summary(summary)
-    run.plots.mkdir(parents=True, exist_ok=True)
-    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
-        plot_policy_paths(
-            task,
-            splits[split],
-            contexts,
-            run.plots / f"{split}_policies.png",
-            title=f"{config.method} on {config.task}: {split} contexts",
-        )
-    plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
+    write_plots(run, config, task, data, splits)
     return summary
