@@ -68,7 +68,8 @@ def fit_quadratic_surrogate(
     reward_mean = rewards.mean(1, keepdim=True)
     reward_std = rewards.std(1, keepdim=True)
     constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
-    targets = (rewards - reward_mean) / torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
+    safe_std = torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
+    targets = (rewards - reward_mean) / safe_std
 
     # The normal equations are formed and solved in float32: the Gram matrix is the most expensive step
     # of the policy update, and standardised quadratic features of whitened samples are well conditioned
