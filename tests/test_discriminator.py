@@ -268,7 +268,9 @@ def test_batch_norm_statistics_are_trained_and_restored_per_member() -> None:
 
 # ------------------------------------------------------------------------------------------------ reward
 def test_reward_is_the_member_mean_of_summed_logits_in_eval_mode() -> None:
-    ensemble = _cpu(_config(num_discriminators=3, chunk_size=7))  # dropout 0.2 is on in training
+    # dropout 0.2 is on in training; float32 (``auto`` is bfloat16 on AMX CPUs): the reward must equal
+    # the float32 network's stepwise logits (bfloat16 is checked against float32 below)
+    ensemble = _cpu(_config(num_discriminators=3, chunk_size=7, reward_precision="float32"))
     ensemble.fit(*_easy_data(3))
     x = torch.randn(40, T, F_, dtype=torch.float64)
     reward = ensemble.reward(x)
@@ -303,3 +305,28 @@ def test_numpy_state_of_dropout_masks_survives_weights_only_loading() -> None:
     values = set(np.unique(first.numpy()).tolist())
     assert values == {0.0, 1.25}
     assert 0.15 < float((first == 0).float().mean()) < 0.25
+
+
+def _ranks(x: torch.Tensor) -> torch.Tensor:
+    return torch.argsort(torch.argsort(x)).double()
+
+
+def test_bfloat16_reward_of_a_trained_ensemble_agrees_with_float32() -> None:
+    """The bfloat16 reward pass (the default on AMX CPUs) must keep the float32 reward's values and, what
+    the policy update is sensitive to, the rank order of the samples."""
+    ensemble = _cpu(_config(chunk_size=256, reward_precision="float32"))
+    for seed in range(3):
+        ensemble.fit(*_easy_data(5, shift=0.3, seed=seed))
+    expert, learner = _easy_data(5, shift=0.3, seed=10)
+    g = torch.Generator().manual_seed(1)
+    # expert-like, learner-like and in-between samples: a wide, continuous spread of rewards
+    between = 0.3 * torch.rand(1000, 1, 1, generator=g, dtype=torch.float64)
+    between = between + torch.randn(1000, T, F_, generator=g, dtype=torch.float64)
+    x = torch.cat([expert, learner.reshape(-1, T, F_), between])
+    full = ensemble.reward(x)
+    ensemble.config.reward_precision = "bfloat16"
+    half = ensemble.reward(x)
+    assert half.dtype == torch.float64 and half.shape == full.shape
+    assert torch.corrcoef(torch.stack([full, half]))[0, 1] > 0.999
+    assert torch.corrcoef(torch.stack([_ranks(full), _ranks(half)]))[0, 1] > 0.999  # Spearman
+    assert (half - full).abs().max() < 0.05 * full.std()

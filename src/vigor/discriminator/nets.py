@@ -93,8 +93,9 @@ class DropoutMasks:
             n = like.numel()
             threshold = min(round((1.0 - p) * 2**32), 2**32)
             raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
-            # the mask is i.i.d., so filling the storage in memory order is as good as any order
-            mask.as_strided((n,), (1,)).copy_(torch.from_numpy(raw < threshold))
+            # the mask is i.i.d., so filling the storage in memory order is as good as any order; copied
+            # from uint8 because torch's bool -> float copy is ~3x slower (measured)
+            mask.as_strided((n,), (1,)).copy_(torch.from_numpy((raw < threshold).view(np.uint8)))
         return mask.mul_(1.0 / (1.0 - p))
 
     def get_state(self) -> dict:

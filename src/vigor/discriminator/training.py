@@ -120,12 +120,21 @@ class MaskedAdam:
         step = self.steps.clamp(min=1).to(torch.float64)
         step_size = self.expand((self.lr / (1.0 - beta1**step)).to(self.flat.dtype))
         bias2_sqrt = self.expand((1.0 - beta2**step).sqrt().to(self.flat.dtype))
-        mask = self.expand(active)
         m, v, g = self.exp_avg, self.exp_avg_sq, self.flat_grad
-        m.copy_(torch.where(mask, m.lerp(g, 1.0 - beta1), m))
-        v.copy_(torch.where(mask, v * beta2 + (1.0 - beta2) * g * g, v))
-        denom = (v.sqrt() / bias2_sqrt).add_(self.eps)
-        self.flat.copy_(torch.where(mask, self.flat - step_size * (m / denom), self.flat))
+        new_m = m.lerp(g, 1.0 - beta1)
+        new_v = v * beta2 + (1.0 - beta2) * g * g
+        denom = (new_v.sqrt() / bias2_sqrt).add_(self.eps)
+        new_flat = self.flat - step_size * (new_m / denom)
+        if bool(active.all()):
+            # the usual case: the same values, without three masked selects and the mask's expansion
+            m.copy_(new_m)
+            v.copy_(new_v)
+            self.flat.copy_(new_flat)
+            return
+        mask = self.expand(active)
+        m.copy_(torch.where(mask, new_m, m))
+        v.copy_(torch.where(mask, new_v, v))
+        self.flat.copy_(torch.where(mask, new_flat, self.flat))
 
     def state_dict(self) -> dict:
         return {"steps": self.steps.clone(), "exp_avg": self.exp_avg.clone(),
@@ -353,7 +362,7 @@ class DiscriminatorEnsemble:
         """One epoch of the active members on ``x`` ``[E, n, T, F]``; returns ``[E]`` loss and accuracy."""
         E, n = x.shape[:2]
         self.network.train()
-        buffers = list(self.network.buffers())
+        buffers = list(self.network.buffers())  # BN statistics; none without batch norm
         # every member its own shuffle (each original DRE had its own DataLoader)
         order = self._permutations(n, active)
         total_loss = x.new_zeros(E)
