@@ -168,7 +168,7 @@ def more_step(
     surrogate: QuadraticSurrogate,
     kl_bound: float,
     max_log_eta: float = 12 * 2.302585092994046,
-    iterations: int = 60,
+    iterations: int = 45,
 ) -> MoreStep:
     """KL-bounded update of ``B`` Gaussian components at once.
 
@@ -177,7 +177,7 @@ def more_step(
         surrogate: the quadratic reward model of each component.
         kl_bound: ``eps`` in ``KL(new || old) <= eps``.
         max_log_eta: upper end of the bisection on ``log(eta + 1)`` (``eta`` up to 1e12, as the original).
-        iterations: bisection steps (60 halve the interval far below float64 resolution of ``eta``).
+        iterations: bisection steps; 45 shrink the interval of ``log(eta + 1)`` (width 27.6) below 1e-12.
     """
     B, D = mean.shape
     old_precision = torch.cholesky_inverse(chol)
