@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 from vigor.policy.gmm import GaussianMixtures
@@ -145,13 +146,14 @@ def test_mixture_log_density_matches_scipy(seed, dim, components):
     ours = mixtures.log_prob(x).numpy()
     covariances = mixtures.covariances.numpy()
     for c in range(2):
-        densities = np.stack(
+        log_densities = np.stack(
             [
-                multivariate_normal(mixtures.means[c, k].numpy(), covariances[c, k]).pdf(x[c].numpy())
+                multivariate_normal(mixtures.means[c, k].numpy(), covariances[c, k]).logpdf(x[c].numpy())
                 for k in range(components)
             ]
-        )
-        np.testing.assert_allclose(ours[c], np.log(densities.mean(0)), rtol=1e-9, atol=1e-9)
+        ).reshape(components, -1)
+        expected = logsumexp(log_densities, axis=0) - np.log(components)
+        np.testing.assert_allclose(ours[c], expected, rtol=1e-9, atol=1e-9)
 
 
 def test_mixture_sampling_moments():
