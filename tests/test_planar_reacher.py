@@ -118,3 +118,14 @@ def test_contexts_follow_the_paper_distribution():
     contexts = PlanarReacher().sample_contexts(20000, np.random.default_rng(0))
     np.testing.assert_allclose(contexts.mean(0), [0.5, 2.5, 0.5, -2.5], atol=0.02)
     np.testing.assert_allclose(contexts.std(0), 0.5, atol=0.02)
+
+
+def test_fast_rollout_equals_trajectories_then_descriptors():
+    task = PlanarReacher()
+    generator = torch.Generator().manual_seed(0)
+    weights = torch.randn(50, 25, generator=generator, dtype=torch.float64)
+    contexts = torch.as_tensor(task.sample_contexts(50, np.random.default_rng(0)))
+    slow = task.descriptors(task.trajectories(weights), contexts)
+    torch.testing.assert_close(task.rollout(weights, contexts), slow, atol=1e-12, rtol=0)
+    joints = task.promp.rollout_dof_major(weights)
+    torch.testing.assert_close(joints.permute(1, 2, 0), task.trajectories(weights), atol=1e-12, rtol=0)

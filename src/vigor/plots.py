@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.patheffects as path_effects  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 
 COLOURS = plt.get_cmap("tab10").colors
 MAX_CONTEXTS = 6
@@ -51,8 +52,9 @@ def plot_planar_policies(
     ):
         for k in range(means.shape[0]):
             colour = COLOURS[k % len(COLOURS)]
-            for sample in sample_paths[k, :max_samples]:
-                ax.plot(sample[:, 0], sample[:, 1], color=colour, alpha=0.15, linewidth=0.6)
+            # one collection per component: thousands of separate lines make plotting take seconds
+            ax.add_collection(LineCollection(sample_paths[k, :max_samples], colors=[colour], alpha=0.15,
+                                             linewidths=0.6))
             ax.plot(means[k, :, 0], means[k, :, 1], color=colour, linewidth=2.0, path_effects=outline)
         for i, (x, y) in enumerate(context.reshape(2, 2)):
             ax.add_patch(plt.Circle((x, y), radius, fill=False, color="black", linewidth=1.2))

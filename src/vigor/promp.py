@@ -93,6 +93,15 @@ class ProMP:
             basis, start = self._basis, self.start_position
         return basis @ weights + start
 
+    def rollout_dof_major(self, params: torch.Tensor) -> torch.Tensor:
+        """Positions of ``[N, D]`` parameters laid out degree-of-freedom major, ``[dof, N, T]``: one matrix
+        product, and the layout in which per-step sums over joints are cheap (see the planar descriptors)."""
+        N = params.shape[0]
+        weights = params.reshape(N, self.num_basis, self.num_dof).permute(2, 0, 1) * self.weight_scale
+        basis = torch.as_tensor(self._basis, dtype=params.dtype, device=params.device)
+        start = torch.as_tensor(self.start_position, dtype=params.dtype, device=params.device)
+        return weights @ basis.T + start[:, None, None]
+
     def fit(self, trajectories: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
         """Ridge fit of parameter vectors to trajectories (the inverse of :meth:`rollout`).
 

@@ -290,11 +290,14 @@ class DiscriminatorEnsemble:
         nan = torch.full((E,), math.nan, device=dev)
         last = {"loss": nan, "accuracy": nan, "validation_loss": nan, "validation_accuracy": nan}
 
-        for _ in range(cfg.max_epochs):
+        for epoch in range(cfg.max_epochs):
             if not bool(active.any()):
                 break
             train_loss, train_acc = self._train_epoch(*train, active)
-            val_loss, val_acc = self._evaluate(*val) if num_val else (nan, nan)
+            # warmup epochs never count, so their validation pass is skipped (except a last epoch's,
+            # whose values would be reported)
+            validate = num_val and (warmup < 0 or epoch == cfg.max_epochs - 1)
+            val_loss, val_acc = self._evaluate(*val) if validate else (nan, nan)
             if warmup >= 0 or not num_val:
                 # warmup counts down to -1: the first warmup + 1 epochs never count; without a
                 # validation set there is nothing to stop on, so all max_epochs run

@@ -58,6 +58,12 @@ def forward_kinematics(angles: ArrayLike) -> torch.Tensor:
     return torch.cat((torch.zeros_like(points[..., :1, :]), points), dim=-2)
 
 
+def _end_effector_xy(joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """End-effector coordinates ``([N, T], [N, T])`` of joint angles laid out joint-major, ``[5, N, T]``."""
+    absolute = torch.cumsum(joints, dim=0)
+    return torch.cos(absolute).sum(0), torch.sin(absolute).sum(0)
+
+
 class PlanarReacher(Task):
     """The 5-link Planar Reacher. Descriptor variants:
 
@@ -86,31 +92,43 @@ class PlanarReacher(Task):
         if self.descriptor == "angles":
             return torch.cat((angles, contexts[:, None, :].expand(-1, angles.shape[1], -1)), dim=-1)
         if self.descriptor == "geometric":
-            return self._geometric(angles, contexts)
+            return self._geometric(angles.permute(2, 0, 1).contiguous(), contexts)
         velocity, acceleration = squared_differences(angles)
         links = forward_kinematics(angles)[:, :, 1:]  # [N, T, 5, 2]
         targets = contexts.reshape(-1, 1, 1, 2, 2)  # [N, 1, 1, target, xy]
         distances = torch.linalg.vector_norm(links[:, :, :, None, :] - targets, dim=-1)  # [N, T, 5, 2]
         return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
 
+    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        weights = as_tensor(weights)
+        if self.descriptor != "geometric":
+            return super().rollout(weights, contexts)
+        # the hot path of the policy update: no [N, T, 5] trajectory is materialised
+        return self._geometric(self.promp.rollout_dof_major(weights), as_tensor(contexts).to(weights.dtype))
+
     @staticmethod
-    def _geometric(angles: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
+    def _geometric(joints: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
         """The 4 geometric features, written out op by op: this runs on every policy sample (30,720 per
-        iteration), and computing only the end effector (not all link points) halves its cost."""
-        absolute = torch.cumsum(angles, dim=-1)
-        x, y = torch.cos(absolute).sum(-1), torch.sin(absolute).sum(-1)  # [N, T]
-        out = torch.zeros(*angles.shape[:2], 4, dtype=angles.dtype, device=angles.device)
+        iteration). Joints are moved outermost so that sums over joints are plain adds of contiguous
+        blocks (reductions over a trailing axis of length 5 are slow), and only the end effector is
+        computed, not every link point.
+
+        Args:
+            joints: ``[5, N, T]`` joint angles, joint-major; contexts: ``[N, 4]``.
+        """
+        x, y = _end_effector_xy(joints)
+        out = torch.zeros(*joints.shape[1:], 4, dtype=joints.dtype, device=joints.device)
         out[..., 0] = torch.hypot(x - contexts[:, None, 0], y - contexts[:, None, 1])
         out[..., 1] = torch.hypot(x - contexts[:, None, 2], y - contexts[:, None, 3])
-        first = angles[:, 1:] - angles[:, :-1]
-        second = first[:, 1:] - first[:, :-1]
-        out[:, 1:, 2] = (first * first).sum(-1)
-        out[:, 2:, 3] = (second * second).sum(-1)
+        first = joints[:, :, 1:] - joints[:, :, :-1]
+        second = first[:, :, 1:] - first[:, :, :-1]
+        out[:, 1:, 2] = first.square().sum(0)
+        out[:, 2:, 3] = second.square().sum(0)
         return out
 
     def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
         """End-effector distances to both target centres, ``[N, T, 2]``."""
-        end_effector = forward_kinematics(as_tensor(trajectories))[:, :, -1]
+        end_effector = self.end_effector_path(trajectories)
         targets = as_tensor(contexts).reshape(-1, 1, 2, 2)
         return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
 
@@ -120,7 +138,8 @@ class PlanarReacher(Task):
         return two_target_metrics(distances[..., 0], distances[..., 1], TARGET_RADIUS, angles)
 
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
-        return forward_kinematics(as_tensor(trajectories))[:, :, -1]
+        x, y = _end_effector_xy(as_tensor(trajectories).permute(2, 0, 1).contiguous())
+        return torch.stack((x, y), dim=-1)
 
     def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
         from vigor.demos.synthetic_planar import planar_expert
