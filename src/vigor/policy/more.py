@@ -81,10 +81,11 @@ def fit_quadratic_surrogate(
     # Centring decouples the intercept, so it is not solved for; the ridge acts on standardised features.
     centred = features - features.mean(1, keepdim=True)  # [B, S, P]
     feature_std = centred.square().sum(1).div(S - 1).sqrt().clamp_min(1e-30)  # [B, P]
-    standardised = centred / feature_std[:, None, :]
-    gram = standardised.transpose(-1, -2) @ standardised
+    # standardise the (small) Gram matrix rather than the (large) feature matrix
+    scale = feature_std[:, :, None] * feature_std[:, None, :]
+    gram = (centred.transpose(-1, -2) @ centred).div_(scale)
     gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
-    rhs = standardised.transpose(-1, -2) @ targets.float()[..., None]
+    rhs = (centred.transpose(-1, -2) @ targets.float()[..., None]) / feature_std[..., None]
     theta, info = torch.linalg.solve_ex(gram, rhs)
     theta = (theta[..., 0] / feature_std).to(samples.dtype)  # undo the feature scaling, [B, P]
 
@@ -168,7 +169,7 @@ def more_step(
     surrogate: QuadraticSurrogate,
     kl_bound: float,
     max_log_eta: float = 12 * 2.302585092994046,
-    iterations: int = 45,
+    iterations: int = 30,
 ) -> MoreStep:
     """KL-bounded update of ``B`` Gaussian components at once.
 
@@ -177,7 +178,8 @@ def more_step(
         surrogate: the quadratic reward model of each component.
         kl_bound: ``eps`` in ``KL(new || old) <= eps``.
         max_log_eta: upper end of the bisection on ``log(eta + 1)`` (``eta`` up to 1e12, as the original).
-        iterations: bisection steps; 45 shrink the interval of ``log(eta + 1)`` (width 27.6) below 1e-12.
+        iterations: bisection steps; 30 shrink the interval of ``log(eta + 1)`` (width 27.6) to 3e-8, so
+            the returned (feasible) end has a KL within ~1e-7 of the bound.
     """
     B, D = mean.shape
     old_precision = torch.cholesky_inverse(chol)
