@@ -1,0 +1,90 @@
+"""`vigor demos generate | show | import-original` on small inputs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from vigor.demos.dataset import load_dataset
+from vigor.tasks import get_task
+
+
+def vigor(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "vigor.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
+
+
+def test_generate_then_show(tmp_path):
+    result = vigor(
+        "demos",
+        "generate",
+        "planar-reacher",
+        "--out",
+        "synthetic.npz",
+        "--contexts",
+        "20",
+        "--demo-contexts",
+        "4",
+        "--demos",
+        "3",
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    dataset = load_dataset(tmp_path / "synthetic.npz", get_task("planar-reacher"))
+    assert dataset.trajectories.shape == (4, 3, 30, 5) and dataset.contexts.shape == (20, 4)
+    shown = vigor("demos", "show", "synthetic.npz", "--plot", "demos.png", cwd=tmp_path)
+    assert shown.returncode == 0, shown.stderr
+    assert "expert success_rate" in shown.stdout and "1.0000" in shown.stdout
+    assert "expert distinct_solutions" in shown.stdout
+    assert (tmp_path / "demos.png").stat().st_size > 1000
+
+
+def test_import_original_and_train_on_it(tmp_path, human_planar):
+    result = vigor(
+        "demos",
+        "import-original",
+        str(human_planar),
+        "--task",
+        "planar-reacher",
+        "--out",
+        "human.npz",
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    dataset = load_dataset(tmp_path / "human.npz", get_task("planar-reacher"))
+    stored = np.load(human_planar / "promp_fits" / "promp_weights.npz")["arr_0"]
+    np.testing.assert_array_equal(dataset.weights, stored)
+    raw = vigor(
+        "demos",
+        "import-original",
+        str(human_planar),
+        "--task",
+        "planar-reacher",
+        "--out",
+        "raw.npz",
+        "--source",
+        "raw",
+        cwd=tmp_path,
+    )
+    assert raw.returncode == 0, raw.stderr
+    trained = vigor(
+        "train",
+        "planar-reacher",
+        "--demos",
+        "raw.npz",
+        "--iterations",
+        "1",
+        "--out",
+        "run",
+        "--set",
+        "data.demonstrations=raw",
+        "--set",
+        "policy.samples_per_component=400",
+        "--set",
+        "evaluation.samples_per_component=10",
+        cwd=tmp_path,
+    )
+    assert trained.returncode == 0, trained.stderr
