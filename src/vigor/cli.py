@@ -147,14 +147,9 @@ def _print_summary(summary: dict) -> None:
     Console().print(table)
 
 
-@app.command()
-@user_errors
-def evaluate(
-    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
-    samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
-) -> None:
-    """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
-    from vigor.methods.common import build_summary, evaluate_splits
+def _final_evaluation(run_dir: Path, samples: int | None = None):
+    """Run directory, config, task, data and the evaluation of the final policies of a finished run."""
+    from vigor.methods.common import evaluate_splits
     from vigor.methods.vigor import final_policies
     from vigor.runs import RunDirectory
 
@@ -167,29 +162,31 @@ def evaluate(
     try:
         policies = final_policies(run)
     except FileNotFoundError:
-        raise UserError(f"{run_dir}: no checkpoint to evaluate") from None
+        raise UserError(f"{run_dir}: no checkpoint with policies") from None
     _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
-    summary = build_summary(config, task, data, splits)
-    _print_summary(summary)
+    return run, config, task, data, splits
+
+
+@app.command()
+@user_errors
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
+    samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
+) -> None:
+    """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
+    from vigor.methods.common import build_summary
+
+    _, config, task, data, splits = _final_evaluation(run_dir, samples)
+    _print_summary(build_summary(config, task, data, splits))
 
 
 @app.command()
 @user_errors
 def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Redraw the plots of a run from its last checkpoint into RUN_DIR/plots."""
-    from vigor.methods.common import evaluate_splits, write_plots
-    from vigor.methods.vigor import final_policies
-    from vigor.runs import RunDirectory
+    from vigor.methods.common import write_plots
 
-    _threads()
-    run = RunDirectory(run_dir)
-    config = run.read_config()
-    task, data = _setup_run(config)
-    try:
-        policies = final_policies(run)
-    except FileNotFoundError:
-        raise UserError(f"{run_dir}: no checkpoint to plot") from None
-    _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
+    run, config, task, data, splits = _final_evaluation(run_dir)
     write_plots(run, config, task, data, splits)
     console.print(f"plots written to {run.plots}")
 
