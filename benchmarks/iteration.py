@@ -23,6 +23,7 @@ from vigor.demos import load_demos  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.common import split_data  # noqa: E402
 from vigor.runs import RunDirectory  # noqa: E402
+from vigor.runtime import configure_threads, keep_freed_memory  # noqa: E402
 from vigor.tasks import get_task  # noqa: E402
 
 
@@ -33,7 +34,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
-    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+    configure_threads()
+    keep_freed_memory()  # as the CLI does
     config = resolve_config(
         args.task, "vigor", None, args.overrides, iterations=args.iterations + args.warmup
     )

@@ -45,9 +45,10 @@ def user_errors(command):
 
 
 def _threads() -> None:
-    import torch
+    from vigor.runtime import configure_threads, keep_freed_memory
 
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    configure_threads()
+    keep_freed_memory()
 
 
 def _setup_run(config):
