@@ -51,6 +51,8 @@ def main() -> None:
         f"{args.task}: median of {len(rows)} iterations (after {args.warmup} warm-up), "
         f"{torch.get_num_threads()} torch thread(s)"
     )
+    for row in rows:  # Algorithm 1's loop body alone, as the original's iteration time is quoted
+        row["total without evaluation"] = str(float(row["total"]) - float(row.get("evaluation") or 0.0))
     for column in rows[0]:
         if column == "iteration":
             continue
