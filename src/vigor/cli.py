@@ -258,7 +258,7 @@ def demos_show(
     dataset = load_dataset(file)
     task = get_task(dataset.task)
     dataset = load_dataset(file, task)
-    contexts = dataset.contexts[dataset.demo_context_ids]
+    contexts = dataset.demo_contexts
     table = Table(title=f"{file} ({dataset.task})")
     table.add_column("field")
     table.add_column("value")

@@ -86,11 +86,6 @@ class DemoDataset:
         """``[C_demo, c]``: the contexts that have demonstrations."""
         return self.contexts[self.demo_context_ids]
 
-    @property
-    def num_demos_per_context(self) -> int:
-        """``N``."""
-        return int(self.trajectories.shape[1])
-
 
 def compute_descriptors(task: Task, trajectories: np.ndarray, contexts: np.ndarray) -> np.ndarray:
     """Descriptors of demonstrations, batched over contexts and demonstrations.

@@ -52,8 +52,6 @@ class Task(ABC):
     descriptor_variants: tuple[str, ...]
     #: Mean point-wise end-effector distance above which two solutions count as distinct (versatility).
     versatility_threshold: float
-    #: Name of the metric that decides success (a rate in [0, 1]) and the metrics where lower is better.
-    lower_is_better: tuple[str, ...] = ()
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:
