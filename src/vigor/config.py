@@ -79,6 +79,36 @@ class EvaluationConfig:
 
 
 @dataclass
+class DrexConfig:
+    """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
+    reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
+    ``reward_alpha * R(O) - log q(w)``."""
+
+    em_components: int = 3  #: EM mixture components per training context
+    base_noise: float = 0.3  #: covariance multiplier of the lowest noise level
+    noise_levels: int = 5  #: levels with multipliers linspace(1, max_noise_multiplier, noise_levels)
+    max_noise_multiplier: float = 5.0
+    num_samples: int = 8192  #: ranked samples in total, spread over levels and training contexts
+    reward_alpha: float = 100.0  #: scale of the learned return in the policy objective
+
+
+@dataclass
+class TrajectoryBCConfig:
+    """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
+    over ProMP weights."""
+
+    layers: int = 4
+    width: int = 256
+    num_components: int = 1  #: 1 for BC(T); mixture components for BC-GMM(T)
+    train_mixture_weights: bool = False  #: BC-GMM(T): learn the categorical weights (else uniform)
+    learning_rate: float = 3e-4
+    batch_size: int = 4
+    entropy_weight: float = 1e-3
+    epochs: int = 30000  #: passes over the demonstrations (upper bound with early stopping)
+    patience: int = 0  #: epochs without a better training loss before stopping (0: never stop early)
+
+
+@dataclass
 class Config:
     """A whole run. ``descriptor`` selects the task's descriptor variant (``geometric`` by default)."""
 
@@ -91,6 +121,8 @@ class Config:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    drex: DrexConfig = field(default_factory=DrexConfig)
+    bc: TrajectoryBCConfig = field(default_factory=TrajectoryBCConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
