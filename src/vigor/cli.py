@@ -66,7 +66,7 @@ def _setup_run(config):
 @app.command()
 @user_errors
 def train(
-    task: Annotated[str, typer.Argument(help="planar-reacher")],
+    task: Annotated[str, typer.Argument(help="The task: planar-reacher, panda-reacher.")],
     method: Annotated[str, typer.Option(help="Learning method.")] = "vigor",
     demos: Annotated[str, typer.Option(help="'builtin' or a dataset .npz file.")] = "builtin",
     config: Annotated[Path | None, typer.Option(help="YAML file with config overrides.")] = None,
@@ -195,11 +195,13 @@ def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> N
 @demos_app.command("generate")
 @user_errors
 def demos_generate(
-    task: Annotated[str, typer.Argument(help="planar-reacher")],
+    task: Annotated[str, typer.Argument(help="planar-reacher, panda-reacher")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
-    contexts: Annotated[int, typer.Option(help="Number of contexts.")] = 200,
-    demo_contexts: Annotated[int, typer.Option(help="Contexts with demonstrations.")] = 12,
-    demos: Annotated[int, typer.Option(help="Demonstrations per context.")] = 10,
+    contexts: Annotated[
+        int | None, typer.Option(help="Number of contexts (default: the built-in dataset's).")
+    ] = None,
+    demo_contexts: Annotated[int | None, typer.Option(help="Contexts with demonstrations.")] = None,
+    demos: Annotated[int | None, typer.Option(help="Demonstrations per context.")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed (default: the built-in dataset's).")] = None,
 ) -> None:
     """Generate synthetic expert demonstrations for TASK (the built-in dataset with the defaults)."""
@@ -208,11 +210,14 @@ def demos_generate(
     from vigor.tasks import get_task
 
     _threads()
+    task_ = get_task(task)
+    layout = task_.builtin_layout
+    contexts = layout[0] if contexts is None else contexts
+    demo_contexts = layout[1] if demo_contexts is None else demo_contexts
+    demos = layout[2] if demos is None else demos
     if demo_contexts > contexts or min(contexts, demo_contexts, demos) < 1:
         raise UserError("--demo-contexts must be between 1 and --contexts, --demos at least 1")
-    dataset = builtin_dataset(
-        get_task(task), contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed
-    )
+    dataset = builtin_dataset(task_, contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed)
     save_dataset(dataset, out)
     console.print(f"wrote {out}: {demo_contexts} contexts x {demos} demonstrations of {task}")
 
@@ -221,7 +226,7 @@ def demos_generate(
 @user_errors
 def demos_import_original(
     directory: Annotated[Path, typer.Argument(help="The original repository's data folder of the task.")],
-    task: Annotated[str, typer.Option(help="planar-reacher")],
+    task: Annotated[str, typer.Option(help="planar-reacher, panda-reacher")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
     source: Annotated[
         str, typer.Option(help="'promp' (ProMP fits) or 'raw' (raw demonstrations).")

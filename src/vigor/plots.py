@@ -21,10 +21,16 @@ COLOURS = plt.get_cmap("tab10").colors
 MAX_CONTEXTS = 6
 
 
-def _grid(count: int, size: float = 3.2):
+def _grid(count: int, size: float = 3.2, projection: str | None = None):
     columns = min(3, count)
     rows = math.ceil(count / columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(size * columns, size * rows), squeeze=False)
+    fig, axes = plt.subplots(
+        rows,
+        columns,
+        figsize=(size * columns, size * rows),
+        squeeze=False,
+        subplot_kw={} if projection is None else {"projection": projection},
+    )
     for ax in axes.flat[count:]:
         ax.set_visible(False)
     return fig, list(axes.flat[:count])
@@ -53,8 +59,9 @@ def plot_planar_policies(
         for k in range(means.shape[0]):
             colour = COLOURS[k % len(COLOURS)]
             # one collection per component: thousands of separate lines make plotting take seconds
-            ax.add_collection(LineCollection(sample_paths[k, :max_samples], colors=[colour], alpha=0.15,
-                                             linewidths=0.6))
+            ax.add_collection(
+                LineCollection(sample_paths[k, :max_samples], colors=[colour], alpha=0.15, linewidths=0.6)
+            )
             ax.plot(means[k, :, 0], means[k, :, 1], color=colour, linewidth=2.0, path_effects=outline)
         for i, (x, y) in enumerate(context.reshape(2, 2)):
             ax.add_patch(plt.Circle((x, y), radius, fill=False, color="black", linewidth=1.2))
@@ -67,10 +74,89 @@ def plot_planar_policies(
         ax.tick_params(labelsize=6)
 
 
+def plot_3d_policies(
+    axes: Sequence,
+    paths: Sequence[np.ndarray],
+    mean_paths: np.ndarray,
+    contexts: np.ndarray,
+    titles: Sequence[str],
+    radius: float,
+    workspace: tuple[np.ndarray, np.ndarray],
+    max_samples: int = 30,
+) -> None:
+    """End-effector traces in 3-D with the two target spheres (the Panda counterpart of
+    :func:`plot_planar_policies`).
+
+    Args:
+        paths: per context ``[K, S, T, 3]`` sample paths (thin); mean_paths: ``[C, K, T, 3]`` (thick).
+        contexts: ``[C, 6]`` sphere centres ``[x1, y1, z1, x2, y2, z2]``.
+        workspace: ``(low, high)`` corners ``[3]`` of the drawn box.
+    """
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 16), np.linspace(0, np.pi, 9))
+    sphere = radius * np.stack((np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)))
+    for ax, sample_paths, means, context, title in zip(
+        axes, paths, mean_paths, contexts, titles, strict=True
+    ):
+        for k in range(means.shape[0]):
+            colour = COLOURS[k % len(COLOURS)]
+            ax.add_collection3d(
+                Line3DCollection(sample_paths[k, :max_samples], colors=[colour], alpha=0.15, linewidths=0.5)
+            )
+            ax.plot(*means[k].T, color="black", linewidth=2.6)
+            ax.plot(*means[k].T, color=colour, linewidth=1.6)
+        for i, centre in enumerate(context.reshape(2, 3)):
+            ax.plot_wireframe(*(sphere + centre[:, None, None]), color="black", linewidth=0.3, alpha=0.6)
+            ax.text(*(centre + 1.6 * radius), str(i + 1), fontsize=8)
+        ax.scatter([0], [0], [0], color="black", marker="s", s=12)
+        low, high = workspace
+        ax.set_xlim(low[0], high[0])
+        ax.set_ylim(low[1], high[1])
+        ax.set_zlim(low[2], high[2])
+        ax.set_box_aspect((high - low).tolist())
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=5)
+
+
+def plot_target_distances(
+    mean_paths: np.ndarray, contexts: np.ndarray, radius: float, path: Path, title: str
+) -> None:
+    """Distance of each component's mean end-effector path to both targets over time, one panel per
+    context (up to six); the shaded band is the target radius.
+
+    Args:
+        mean_paths: ``[C, K, T, P]``; contexts: ``[C, 2 P]`` the two target centres.
+    """
+    count = min(MAX_CONTEXTS, len(contexts))
+    fig, axes = _grid(count, size=2.8)
+    P = mean_paths.shape[-1]
+    for i, ax in enumerate(axes):
+        targets = contexts[i].reshape(2, P)
+        for k in range(mean_paths.shape[1]):
+            colour = COLOURS[k % len(COLOURS)]
+            for t, style in enumerate(("-", "--")):
+                distance = np.linalg.norm(mean_paths[i, k] - targets[t], axis=-1)
+                ax.plot(
+                    distance, style, color=colour, linewidth=1.0, label=f"target {t + 1}" if k == 0 else None
+                )
+        ax.axhspan(0, radius, color="green", alpha=0.15)
+        ax.set_ylim(bottom=0)
+        ax.set_title(f"context {i}", fontsize=8)
+        ax.set_xlabel("step", fontsize=7)
+        ax.tick_params(labelsize=6)
+        if i == 0:
+            ax.legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_policy_paths(task, evaluation, contexts: np.ndarray, path: Path, title: str) -> None:
     """The task figure of up to six contexts' policies (component means bordered, samples thin)."""
     count = min(MAX_CONTEXTS, len(contexts))
-    fig, axes = _grid(count)
+    fig, axes = _grid(count, projection=task.plot_projection)
     success = evaluation.component_metrics["success_rate"]
     titles = [
         f"context {i}\nsuccess per component: " + " ".join(f"{s:.2f}" for s in success[i])
@@ -92,7 +178,7 @@ def plot_demonstrations(task, paths: np.ndarray, contexts: np.ndarray, path: Pat
         paths: ``[C, N, T, P]`` end-effector paths of the demonstrations.
     """
     count = min(MAX_CONTEXTS, len(contexts))
-    fig, axes = _grid(count)
+    fig, axes = _grid(count, projection=task.plot_projection)
     task.plot_policies(
         axes,
         [p[:, None] for p in paths[:count]],

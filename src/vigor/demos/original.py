@@ -13,9 +13,21 @@ Planar Reacher (``VIGOR/environments/planar_reacher/``)::
     raw_demonstrations/samples.npz      (12, 10, 30, 5)   raw joint angles of a *different* 10 demos
 
 ``source="promp"`` (the paper's setting) imports the ProMP fits, ``source="raw"`` (the paper's "Raw"
-ablation) the raw demonstrations. Each task has one :class:`OriginalImporter` in :data:`IMPORTERS`; the
-Panda Reacher (``promp_fits/contexts.npy`` (101, 2, 3) flattened to (101, 6), ``promp_weights.npz``
-(6, 10, 48), ``joint.npz`` (6, 10, 50, 6), ``start_position.npy`` (6,)) is added there once its task exists.
+ablation) the raw demonstrations.
+
+Panda Reacher (``VIGOR/environments/panda_reacher/``; only ProMP fits exist, the raw demonstrations were
+never published)::
+
+    promp_fits/contexts.npy             (101, 2, 3)       all contexts: two sphere centres each
+    promp_fits/promp_weights.npz        (6, 10, 48)       ProMP parameters of the first 6 contexts' demos
+    promp_fits/joint.npz                (6, 10, 50, 6)    their rollouts (joints 1-6)
+    promp_fits/cartesian.npz            (6, 10, 50, 3)    the grasp-target path of each rollout
+    promp_fits/geometric.npz            (6, 10, 50, 4)    the geometric descriptors
+    promp_fits/start_position.npy       (6,)              the start configuration the rollouts add
+
+Every stored derived array is checked against the project's own ProMP, kinematics and descriptors, so
+an import that succeeds is the same data the original code learned from. Each task has one
+:class:`OriginalImporter` in :data:`IMPORTERS`.
 """
 
 from __future__ import annotations
@@ -126,11 +138,81 @@ def _import_planar(directory: Path, task: Task, source: str) -> DemoDataset:
     )
 
 
-#: Task name -> importer of its original data folder. The Panda Reacher goes here once its task exists:
-#: contexts ``promp_fits/contexts.npy`` (101, 2, 3) reshaped to (101, 6), weights ``promp_weights.npz``
-#: (6, 10, 48) checked against ``joint.npz`` (6, 10, 50, 6) with ``start_position.npy`` as the ProMP start.
+# -------------------------------------------------------------------------------------- panda reacher
+#: Largest allowed difference of the stored grasp-target paths and descriptors from the project's own
+#: kinematics: the reference spec measured 6e-12 for the original chain; an error in the kinematic
+#: parameters moves the grasp target by millimetres.
+DERIVED_TOLERANCE = 1e-8
+
+
+def _import_panda(directory: Path, task: Task, source: str) -> DemoDataset:
+    """The Panda ``promp_fits/`` folder: weights checked against the stored joint rollouts, grasp-target
+    paths and geometric descriptors; the stored start configuration must be the task's."""
+    folder = directory / "promp_fits"
+    steps, dof = task.num_steps, task.promp.num_dof
+    start_file = folder / "start_position.npy"
+    start = read_array(start_file, [dof])
+    if not np.allclose(start, task.promp.start_position, rtol=0.0, atol=1e-9):
+        raise UserError(
+            f"{start_file}: start configuration {np.round(start, 5).tolist()} differs from the task's "
+            f"{np.round(task.promp.start_position, 5).tolist()}"
+        )
+    weights_file = folder / "promp_weights.npz"
+    weights = read_array(weights_file, ["C_demo", "N", task.promp.num_params])
+    C, N = weights.shape[:2]
+    contexts_file = folder / "contexts.npy"
+    raw_contexts = read_array(contexts_file, ["C_all", 2, 3])
+    contexts = raw_contexts.reshape(len(raw_contexts), task.context_dim)
+    if len(contexts) < C:
+        raise UserError(
+            f"{contexts_file}: has {len(contexts)} contexts, fewer than the {C} with demonstrations"
+        )
+    joint_file = folder / "joint.npz"
+    trajectories = task.promp.rollout(weights)
+    _check_rollout(trajectories, read_array(joint_file, [C, N, steps, dof]), weights_file, joint_file)
+    flat = trajectories.reshape(C * N, steps, dof)
+    cartesian_file = folder / "cartesian.npz"
+    cartesian = read_array(cartesian_file, [C, N, steps, 3])
+    _check_derived(
+        task.end_effector_path(flat).numpy(),
+        cartesian.reshape(C * N, steps, 3),
+        cartesian_file,
+        "grasp-target path of the rollouts",
+    )
+    geometric_file = folder / "geometric.npz"
+    geometric = read_array(geometric_file, [C, N, steps, 4])
+    demo_contexts = np.repeat(contexts[:C], N, axis=0)
+    _check_derived(
+        type(task)("geometric").descriptors(flat, demo_contexts).numpy(),
+        geometric.reshape(C * N, steps, 4),
+        geometric_file,
+        "geometric descriptors of the rollouts in the first contexts",
+    )
+    ids = np.arange(C, dtype=np.int64)
+    return DemoDataset(
+        task=task.name,
+        contexts=contexts,
+        demo_context_ids=ids,
+        trajectories=trajectories,
+        weights=weights,
+        descriptors=compute_descriptors(task, trajectories, contexts[ids]),
+        source=f"original VIGOR data ({folder.name}) from {directory.resolve()}",
+    )
+
+
+def _check_derived(computed: np.ndarray, stored: np.ndarray, file: Path, what: str) -> None:
+    error = float(np.abs(computed - stored).max())
+    if not error <= DERIVED_TOLERANCE:
+        raise UserError(
+            f"{file}: differs from the project's {what} by up to {error:.3g} (> {DERIVED_TOLERANCE:g}); "
+            "mismatched files or another robot model"
+        )
+
+
+#: Task name -> importer of its original data folder.
 IMPORTERS: dict[str, OriginalImporter] = {
     "planar-reacher": OriginalImporter(sources=("promp", "raw"), load=_import_planar),
+    "panda-reacher": OriginalImporter(sources=("promp",), load=_import_panda),
 }
 
 

@@ -184,12 +184,20 @@ def write_plots(
     run: RunDirectory, config: Config, task: Task, data: ExperimentData, splits: dict[str, PolicyEvaluation]
 ) -> None:
     """The task figure of each split's final policies and the learning curves, into ``run.plots``."""
-    from vigor.plots import plot_learning_curves, plot_policy_paths
+    from vigor.plots import plot_learning_curves, plot_policy_paths, plot_target_distances
 
     run.plots.mkdir(parents=True, exist_ok=True)
     for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
         title = f"{config.method} on {config.task}: {split} contexts"
         plot_policy_paths(task, splits[split], contexts, run.plots / f"{split}_policies.png", title=title)
+        if task.target_radius is not None:  # the two-target reachers
+            plot_target_distances(
+                splits[split].mean_paths,
+                contexts,
+                task.target_radius,
+                run.plots / f"{split}_target_distances.png",
+                title=f"{title}: distance to the targets (mean path per component)",
+            )
     plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
 
 

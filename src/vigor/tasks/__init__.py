@@ -9,9 +9,17 @@ from vigor.errors import UserError
 from vigor.tasks.base import ExpertDemonstrations, Task
 from vigor.tasks.planar_reacher import PlanarReacher
 
+
+def _panda_reacher(descriptor: str = "geometric") -> Task:
+    from vigor.tasks.panda_reacher import PandaReacher
+
+    return PandaReacher(descriptor=descriptor)
+
+
 #: Task name (as used on the command line) -> constructor taking the descriptor variant.
 TASKS: dict[str, Callable[..., Task]] = {
     "planar-reacher": PlanarReacher,
+    "panda-reacher": _panda_reacher,
 }
 
 

@@ -52,6 +52,12 @@ class Task(ABC):
     descriptor_variants: tuple[str, ...]
     #: Mean point-wise end-effector distance above which two solutions count as distinct (versatility).
     versatility_threshold: float
+    #: The built-in dataset: (contexts, contexts with demonstrations, demonstrations per context).
+    builtin_layout: tuple[int, int, int]
+    #: Radius of the reachers' target spheres (``None`` for tasks without such targets).
+    target_radius: float | None = None
+    #: Matplotlib projection of the task figure's axes (``"3d"`` for 3-D end-effector paths).
+    plot_projection: str | None = None
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:

@@ -79,6 +79,8 @@ class PlanarReacher(Task):
     descriptor_variants = ("geometric", "angles", "linkwise")
     versatility_threshold = 1.0
     target_radius = TARGET_RADIUS
+    #: Mirrors the human data: 200 contexts, the first 12 with 10 demonstrations each.
+    builtin_layout = (200, 12, 10)
 
     def __init__(self, descriptor: str = "geometric") -> None:
         super().__init__(planar_promp(), descriptor)
