@@ -42,6 +42,77 @@ class QuadraticSurrogate:
         return -0.5 * (trace + torch.einsum("bi,bij,bj->b", mean, R, mean)) + (r * mean).sum(-1)
 
 
+#: Components whose normal equations are formed at once: bounds the feature matrices' memory (Panda:
+#: 1224 features x 1536 samples, 7.5 MB per component in float32) without costing speed.
+_SURROGATE_CHUNK = 8
+#: The Gram matrix is built from its lower blocks only (it is symmetric and the Cholesky factorisation
+#: reads only the lower triangle): with 6 x 6 blocks that is 21 of 36 block products.
+_GRAM_BLOCKS = 6
+
+
+def _lower_gram(features: torch.Tensor) -> torch.Tensor:
+    """``F F^T`` for ``features [B, P, S]``, lower triangle and diagonal blocks only (zeros above)."""
+    B, P, _ = features.shape
+    edges = [round(P * k / _GRAM_BLOCKS) for k in range(_GRAM_BLOCKS + 1)]
+    gram = features.new_zeros(B, P, P)
+    for a in range(_GRAM_BLOCKS):
+        rows = slice(edges[a], edges[a + 1])
+        for b in range(a + 1):
+            cols = slice(edges[b], edges[b + 1])
+            gram[:, rows, cols] = torch.bmm(features[:, rows], features[:, cols].transpose(1, 2))
+    return gram
+
+
+def _solve_normal_equations(
+    white: torch.Tensor, targets: torch.Tensor, ridge: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Least-squares coefficients of the standardised quadratic features, in float32.
+
+    The normal equations are formed and solved in float32: the Gram matrix is the most expensive step of
+    the policy update, and standardised quadratic features of whitened samples are well conditioned
+    (condition ~1e2 for 512 samples and 351 features, ~1e3 for 1536 and 1224), so the coefficients keep
+    4-6 digits, far below the Monte-Carlo error of the fit. Whitening and the map back to parameter
+    space stay in float64.
+
+    Args:
+        white: ``[B, D, S]`` whitened samples, coordinate-major; targets: ``[B, S]`` z-scored rewards
+            (they sum to 0).
+
+    Returns:
+        ``theta [B, P]`` (quadratic terms ``z_i z_{j>=i}`` row by row of the upper triangle, then the
+        linear terms; the feature scaling undone) and ``solved [B]``.
+    """
+    B, D, S = white.shape
+    P = D * (D + 1) // 2 + D
+    # Feature-major [B, P, S]: every feature is a contiguous row, written in place row by row of the
+    # upper triangle (fancy indexing or a concatenation would cost extra passes over the largest array).
+    features = torch.empty(B, P, S, dtype=white.dtype, device=white.device)
+    offset, squares = 0, []
+    for i in range(D):
+        torch.mul(white[:, i : i + 1], white[:, i:], out=features[:, offset : offset + D - i])
+        squares.append(offset)
+        offset += D - i
+    features[:, offset:] = white
+    # Centre with the expectations under the sampling component (z ~ N(0, I): E[z_i z_j] = delta_ij,
+    # E[z_i] = 0): only the squares move, and the exact centring below then subtracts a mean of order
+    # S^-1/2 instead of cancelling large terms, with no second pass over the features.
+    features[:, squares] -= 1.0
+    centre = features.mean(2)  # [B, P]
+    gram = _lower_gram(features)
+    gram.baddbmm_(centre[:, :, None], centre[:, None, :], alpha=-S)  # sum (f - m)(f - m)^T
+    # the targets sum to zero, so the centred and the raw features give the same right-hand side
+    rhs = torch.bmm(features, targets[:, :, None])
+    std = gram.diagonal(dim1=-2, dim2=-1).clamp_min(1e-30).div(S - 1).sqrt()  # [B, P]
+    # standardise the (small) Gram matrix rather than the (large) feature matrix
+    gram.div_(std[:, :, None] * std[:, None, :])
+    gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
+    gram_chol, info = torch.linalg.cholesky_ex(gram)
+    # two triangular solves: ~15x faster than cholesky_solve for one right-hand side
+    half = torch.linalg.solve_triangular(gram_chol, rhs / std[..., None], upper=False)
+    theta = torch.linalg.solve_triangular(gram_chol.transpose(1, 2), half, upper=True)[..., 0] / std
+    return theta, info == 0
+
+
 def fit_quadratic_surrogate(
     samples: torch.Tensor, rewards: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor, ridge: float = 1e-12
 ) -> QuadraticSurrogate:
@@ -69,25 +140,15 @@ def fit_quadratic_surrogate(
     reward_std = rewards.std(1, keepdim=True)
     constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
     safe_std = torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
-    targets = (rewards - reward_mean) / safe_std
+    targets = ((rewards - reward_mean) / safe_std).float()
 
-    # The normal equations are formed and solved in float32: the Gram matrix is the most expensive step
-    # of the policy update, and standardised quadratic features of whitened samples are well conditioned
-    # (condition ~1e2 for 512 samples, 351 features), so the coefficients keep ~6 digits -- far below the
-    # Monte-Carlo error of the fit. Whitening and the map back to parameter space stay in float64.
-    white32 = white.float()
-    # Products z_i z_{j>=i}, built row by row of the upper triangle (much faster than fancy indexing).
-    features = torch.cat([white32[:, :, i : i + 1] * white32[:, :, i:] for i in range(D)] + [white32], dim=-1)
-    # Centring decouples the intercept, so it is not solved for; the ridge acts on standardised features.
-    centred = features - features.mean(1, keepdim=True)  # [B, S, P]
-    feature_std = centred.square().sum(1).div(S - 1).sqrt().clamp_min(1e-30)  # [B, P]
-    # standardise the (small) Gram matrix rather than the (large) feature matrix
-    scale = feature_std[:, :, None] * feature_std[:, None, :]
-    gram = (centred.transpose(-1, -2) @ centred).div_(scale)
-    gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
-    rhs = (centred.transpose(-1, -2) @ targets.float()[..., None]) / feature_std[..., None]
-    theta, info = torch.linalg.solve_ex(gram, rhs)
-    theta = (theta[..., 0] / feature_std).to(samples.dtype)  # undo the feature scaling, [B, P]
+    theta = torch.empty(B, rows.numel() + D, dtype=torch.float32, device=samples.device)
+    solved = torch.empty(B, dtype=torch.bool, device=samples.device)
+    for first in range(0, B, _SURROGATE_CHUNK):
+        part = slice(first, first + _SURROGATE_CHUNK)
+        chunk = white[part].transpose(1, 2).float().contiguous()
+        theta[part], solved[part] = _solve_normal_equations(chunk, targets[part], ridge)
+    theta = theta.to(samples.dtype)
 
     num_quadratic = rows.numel()
     upper = torch.zeros(B, D, D, dtype=samples.dtype, device=samples.device)
@@ -106,7 +167,7 @@ def fit_quadratic_surrogate(
     scale = torch.where(constant, torch.zeros_like(reward_std[:, 0]), reward_std[:, 0])
     quadratic, linear = quadratic * scale[:, None, None], linear * scale[:, None]
     ok = (
-        (info == 0)
+        solved
         & torch.isfinite(quadratic).flatten(1).all(-1)
         & torch.isfinite(linear).all(-1)
         & ~constant
