@@ -24,6 +24,7 @@ discriminator:
   patience: 10
   warmup: 10
   validation_split: 0.1
+  chunk_size: 1024  # samples per reward-pass chunk: fastest at the Panda network size (BENCHMARKS.md)
 evaluation:
   samples_per_component: 100
   every: 1
