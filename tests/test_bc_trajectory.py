@@ -210,14 +210,14 @@ def test_same_seed_same_run_and_resume_continues_bit_identically(tmp_path):
     run.write_config(config)
     blocks = []
 
-    def interrupt(iteration, row):
+    def interrupt(iteration, total, row):
         blocks.append(iteration)
         if len(blocks) == 4:
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
         train_bc_trajectory(config, task, data, run, progress=interrupt)
-    assert blocks == [config.iterations * e // 60 for e in (2, 4, 6, 8)]  # bar units: config.iterations
+    assert blocks == [2, 4, 6, 8]  # epochs completed, the progress units of the BC methods
     assert not (run.path / "summary.json").exists()
     _train("--method", "bcgmm-t", "--resume", str(run.path))
     assert _rows(run.path) == _rows(tmp_path / "a")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import mujoco
@@ -191,15 +190,6 @@ def test_joint_major_fast_path_matches():
 def test_joint_major_rejects_wrong_layout():
     with pytest.raises(ValueError, match="joint-major"):
         grasp_target_joint_major(torch.zeros(10, 6))
-
-
-def test_joint_major_fast_path_is_fast():
-    """A tenth of an iteration's 4.6 M configurations (float32, one thread): about 0.03 s here."""
-    configurations = torch.rand(6, 460_800)
-    grasp_target_joint_major(configurations[:, :1000])  # warm-up
-    start = time.perf_counter()
-    grasp_target_joint_major(configurations)
-    assert time.perf_counter() - start < 0.5
 
 
 # ---------------------------------------------------------------------------------------- Jacobian

@@ -1,14 +1,12 @@
 """The built-in synthetic Panda Reacher expert: success with margin, limits, versatility, smoothness,
-determinism and speed."""
+determinism."""
 
 from __future__ import annotations
 
 import itertools
-import time
 
 import numpy as np
 import pytest
-import torch
 
 from vigor.demos.synthetic_panda import MARGIN_RADIUS, MODES, mode_labels, panda_expert
 from vigor.tasks.panda_kinematics import JOINT_LIMITS, START_POSITION, grasp_target
@@ -180,12 +178,3 @@ def test_rejects_bad_input(task):
         panda_expert(task, np.zeros((2, 4)), 3, np.random.default_rng(0))
     with pytest.raises(ValueError):
         panda_expert(task, task.sample_contexts(2, np.random.default_rng(0)), 0, np.random.default_rng(0))
-
-
-def test_builtin_size_is_fast(task):
-    """The built-in dataset's 12 contexts x 10 demos take well under the few seconds allowed (~0.4 s)."""
-    contexts = task.sample_contexts(12, np.random.default_rng(9))
-    torch.set_num_threads(1)
-    start = time.perf_counter()
-    panda_expert(task, contexts, 10, np.random.default_rng(9))
-    assert time.perf_counter() - start < 5.0

@@ -125,10 +125,10 @@ def train(
     with Progress(*columns, console=console, transient=False) as bar:
         job = bar.add_task(f"{method} {task}", total=resolved.iterations, success="-")
 
-        def progress(iteration: int, row: dict[str, float]) -> None:
+        def progress(completed: int, total: int, row: dict[str, float]) -> None:
             success = row.get("test/success_rate")
             fields = {"success": f"{success:.2f}"} if success is not None else {}
-            bar.update(job, completed=iteration, **fields)
+            bar.update(job, completed=completed, total=total, **fields)
 
         summary = METHODS[method](resolved, task_, data, run, resume=resume is not None, progress=progress)
     _print_summary(summary)

@@ -205,12 +205,13 @@ def plot_learning_curves(rows: list[dict[str, str]], path: Path) -> None:
         ("distinct solutions", ["train/distinct_solutions", "test/distinct_solutions"]),
         ("discriminator", ["discriminator/loss", "discriminator/accuracy"]),
     ]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3))
+    # a method logs only some of the panels' columns (the baselines have no discriminator)
+    panels = [(label, [c for c in columns if c in rows[0]]) for label, columns in panels]
+    panels = [(label, columns) for label, columns in panels if columns]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3), squeeze=False)
     iterations = np.array([float(r["iteration"]) for r in rows])
-    for ax, (label, columns) in zip(axes, panels, strict=True):
+    for ax, (label, columns) in zip(axes[0], panels, strict=True):
         for column in columns:
-            if column not in rows[0]:
-                continue
             values = np.array([float(r[column]) if r.get(column, "") != "" else np.nan for r in rows])
             keep = ~np.isnan(values)
             ax.plot(

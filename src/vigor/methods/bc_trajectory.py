@@ -37,9 +37,9 @@ Adam, shuffle generator, early-stopping state, and the ``policies`` that ``vigor
 plot`` read); and at the end ``summary.json`` and the plots from the network's Gaussians at every train and
 test context, evaluated per component (the original always evaluated component 0, spec 6.2). When the
 mixture weights are trained, evaluation still treats every component as one solution, as for VIGOR.
-``config.iterations`` does not set the length of training (``bc.epochs`` does); progress is reported in
-units of ``config.iterations`` so that the CLI's bar fills proportionally, and the final evaluation uses
-the evaluation seed of iteration ``config.iterations - 1``, as ``vigor evaluate`` does.
+``config.iterations`` does not set the length of training (``bc.epochs`` does; progress is reported in
+epochs); the final evaluation uses the evaluation seed of iteration ``config.iterations - 1``, as
+``vigor evaluate`` does.
 """
 
 from __future__ import annotations
@@ -511,9 +511,8 @@ def train_bc_trajectory(
             {"iteration": trainer.epoch, **timer.seconds, "total": time.perf_counter() - started},
         )
         run.save_checkpoint(_checkpoint(trainer, contexts, elapsed_s, block))
-        if progress is not None:  # in units of config.iterations, the CLI bar's total
-            done = config.iterations if trainer.done else config.iterations * trainer.epoch // bc.epochs
-            progress(done, row)
+        if progress is not None:
+            progress(trainer.epoch, bc.epochs, row)
 
     if splits is None:  # resumed after training had finished
         _, splits = evaluate_splits(config, task, trainer.policies(contexts), data, final_key)

@@ -20,8 +20,9 @@ from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
 from vigor.tasks.base import Task
 
-#: Called after every iteration with (iteration, metrics row).
-ProgressCallback = Callable[[int, dict[str, float]], None]
+#: Called after every iteration (or block of epochs) with (completed, total, metrics row); the units
+#: are the method's own (VIGOR: iterations, BC: epochs).
+ProgressCallback = Callable[[int, int, dict[str, float]], None]
 
 
 @dataclass

@@ -197,7 +197,7 @@ def train_vigor(
         state.iteration += 1
         run.save_checkpoint(_checkpoint(state))
         if progress is not None:
-            progress(state.iteration, row)
+            progress(state.iteration, config.iterations, row)
 
     if splits is None:  # resumed after the last iteration had already run
         _, splits = evaluate_splits(config, task, state.policies, data, config.iterations - 1)
