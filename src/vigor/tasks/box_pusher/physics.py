@@ -1,0 +1,623 @@
+"""Simulating planned rod paths in the Box Pusher's ``stage`` scene (``scene.py``).
+
+A planned path is ``T`` rod positions ``(x, y)`` (the knots, in the scene's world frame) spread evenly over
+``duration`` seconds: knot ``k`` is the target at ``t_k = k * duration / (T - 1)``, so knot 0 is the start
+and knot ``T - 1`` the end of the push. Between knots the path is interpolated (a not-a-knot cubic spline
+by default, or linearly), and the stage servo is given the interpolated position and velocity as its
+targets: one target per control interval of ``control_period`` physics steps, taken at the interval's
+midpoint (sampling at its start would make the rod lag the plan by half an interval, a bias that changes
+with the timestep). After the push the servo holds the last knot with zero velocity for ``settle`` seconds
+so that the box comes to rest; the final box pose is read at the end of that phase.
+
+The rod starts at rest at the planned start unless that start overlaps the box: it then starts at the
+nearest point of the box's footprint grown by the rod radius plus 1 mm (``resolve_start``), so that the
+first contact is not an interpenetration that MuJoCo would resolve with an arbitrary impulse. The planned
+path itself is not changed: if its first knots stay inside the box, the servo presses the rod against the
+box and pushes it away, as a real compliant robot commanded into the box would.
+
+The box starts at rest at ``scene.BOX_START`` (sunk into the table to its contact equilibrium, found once
+per model). Its pose is reported as centre ``x, y`` and yaw, the yaw measured from the start (whose yaw is
+``BOX_START[2]`` = 0) and continuous: the planar box's hinge angle, or for the free box the quaternion's
+yaw unwrapped over the knots and the settling phase, so that a box turned by more than pi reports it.
+
+Batched simulation runs on ``mujoco.batch.Batch`` (default), ``mujoco.rollout`` or a thread pool of
+``MjData``; every backend gives bit-identical results for any thread count and batch composition (the
+servo targets are computed without BLAS for this, see ``_Schedule``).
+
+Chosen settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
+cones, impratio 3, tolerance 1e-10, Euler integrator (fancy_gym's values), servo targets every step,
+cubic interpolation, 2.5 s push + 0.5 s settling. ``benchmarks/box_pusher_physics.py`` compares candidates
+with a 0.5 ms reference (``REFERENCE_SETTINGS``) on 73 pushes, the 9 of ``reference_pushes`` and 64 of
+``random_pushes``; a setting passes when every final box pose is within 2 mm and 0.02 rad. Measured on
+the reference machine (2 shared vCPUs; throughput best of 3 x 64 episodes, the host fully loaded by
+other jobs, so 2 threads did not help: the process got 2/3 of a core in all):
+
+=====================================  ==============  ==============  ======  ====  ====  ====
+setting                                named mm / rad  random mm/rad   fails   ep/s  ep/s  pass
+                                                                               1 th  2 th
+=====================================  ==============  ==============  ======  ====  ====  ====
+0.25 ms (the reference's own noise)    0.57 / 0.0088   1.65 / 0.0139   0
+1 ms newton euler                      0.66 / 0.0073   2.01 / 0.0106   1       30    28    no
+2 ms newton euler (chosen)             1.10 / 0.0096   1.36 / 0.0179   0       54    52    yes
+2 ms cg euler                          1.10 / 0.0096   1.48 / 0.0179   0       47    45    yes
+2 ms newton implicitfast               1.09 / 0.0062   3.62 / 0.0154   2       53    47    no
+2 ms newton implicitfast, ctrl 10 ms   2.02 / 0.0123   3.44 / 0.0155   3       53    50    no
+4 ms newton euler                      1.70 / 0.0140   4.13 / 0.0191   5       111   96    no
+4 ms newton implicitfast, ctrl 20 ms   4.23 / 0.0195   4.45 / 0.0208   7       103   107   no
+2 ms newton implicitfast pyramidal     98 / 0.33       199 / 0.39      70      75    77    no
+10 ms newton implicitfast              7.70 / 0.0452   10.5 / 0.0634   37      237   222   no
+=====================================  ==============  ==============  ======  ====  ====  ====
+
+The tails are at the level of the reference's own noise: off-centre pushes are sensitive (a 1 um change
+of the plan moved a final pose by up to 0.1 mm at 2 ms and up to 2 mm at 0.5 ms), so 1 ms failing one
+random push by 0.01 mm while 2 ms passes is chance, not accuracy. The 9 named pushes alone would also
+pass 4 ms; the random pushes are what rule it out.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+from mujoco.batch import Batch
+from scipy.interpolate import CubicSpline
+
+from vigor.tasks.box_pusher.scene import (
+    BOX_HALF_SIZE,
+    BOX_START,
+    ROD_RADIUS,
+    PhysicsOptions,
+    build_model,
+)
+
+#: Gap left between the rod and the box when a planned start inside the box is moved out of it, m.
+START_CLEARANCE = 0.001
+BACKENDS = ("batch", "rollout", "threads")
+
+# state samples per simulate call are gathered in segments of this many physics steps (bounded memory)
+_SEGMENT_STEPS = 250
+
+
+@dataclass(frozen=True)
+class PushSettings:
+    """How a planned path is executed.
+
+    Attributes:
+        options: MuJoCo options of the scene (timestep, solver, cone, ...).
+        control_period: physics steps per servo target (zero-order hold of the interpolated plan).
+        duration: seconds from the first to the last knot; 2.5 s gives pushes of 20-40 cm a peak speed
+            of 0.15-0.3 m/s, a calm hand-guided push.
+        settle: seconds the last knot is held after the push (the box slides to rest within 0.1 s).
+        interpolation: ``"cubic"`` (not-a-knot spline: continuous velocity targets) or ``"linear"``.
+    """
+
+    options: PhysicsOptions = field(default_factory=PhysicsOptions)
+    control_period: int = 1
+    duration: float = 2.5
+    settle: float = 0.5
+    interpolation: str = "cubic"
+
+    def __post_init__(self) -> None:
+        if self.interpolation not in ("cubic", "linear"):
+            raise ValueError(f"unknown interpolation {self.interpolation!r}; choose 'cubic' or 'linear'")
+        if self.control_period < 1:
+            raise ValueError("control_period must be at least 1 physics step")
+        for name in ("duration", "settle"):
+            _steps(getattr(self, name), self.options.timestep * self.control_period, name)
+
+    @property
+    def control_dt(self) -> float:
+        """Seconds per servo target."""
+        return self.options.timestep * self.control_period
+
+
+def _steps(seconds: float, dt: float, what: str) -> int:
+    """``seconds / dt`` as an integer; a ``ValueError`` when ``dt`` does not divide it."""
+    count = round(seconds / dt)
+    if count < 1 or abs(count * dt - seconds) > 1e-9:
+        raise ValueError(f"{what} {seconds} s is not a positive multiple of the control interval {dt} s")
+    return count
+
+
+@dataclass
+class PushResult:
+    """What ``simulate`` returns for ``N`` paths of ``T`` knots.
+
+    Attributes:
+        final_pose: ``[N, 3]`` box centre ``x, y`` (m) and yaw (rad, unwrapped from the start) at the end
+            of the settling phase.
+        rod_path: ``[N, T, 2]`` executed rod positions at the knot times (knot 0: where the rod started).
+        box_path: ``[N, T, 3]`` box pose at the knot times.
+        start: ``[N, 2]`` where the rod started (the planned start unless it overlapped the box).
+        start_adjusted: ``[N]`` whether the planned start overlapped the box and was moved out of it.
+        final_tilt: ``[N]`` angle (rad) between the box's and the world's z axes at the end: 0 for the
+            planar box, about 0 for the free box unless it tipped over.
+    """
+
+    final_pose: np.ndarray
+    rod_path: np.ndarray
+    box_path: np.ndarray
+    start: np.ndarray
+    start_adjusted: np.ndarray
+    final_tilt: np.ndarray
+
+
+def resolve_start(points: np.ndarray, box_pose: np.ndarray = BOX_START) -> tuple[np.ndarray, np.ndarray]:
+    """Move rod start positions out of the box.
+
+    The rod (radius ``ROD_RADIUS``) overlaps the box when its centre is closer than the radius plus
+    ``START_CLEARANCE`` to the box's footprint rectangle. Such a point is moved to the nearest point of
+    that grown footprint (a rectangle with rounded corners): straight out through the nearest face when it
+    lies inside the rectangle, else away from the nearest point of the rectangle. A point equally near
+    several faces (the centre) leaves through the first of -x, +x, -y, +y: the face towards the robot.
+
+    Args:
+        points: ``[N, 2]`` planned start positions; box_pose: ``(x, y, yaw)`` of the box.
+
+    Returns:
+        ``(start [N, 2], adjusted [N] bool)``.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    cos, sin = math.cos(box_pose[2]), math.sin(box_pose[2])
+    rotation = np.array([[cos, -sin], [sin, cos]])  # box frame -> world
+    local = (points - box_pose[:2]) @ rotation  # world -> box frame (row vectors)
+    half = BOX_HALF_SIZE[:2]
+    reach = ROD_RADIUS + START_CLEARANCE
+    nearest = np.clip(local, -half, half)
+    offset = local - nearest
+    distance = np.linalg.norm(offset, axis=1)
+    adjusted = distance < reach
+    moved = local.copy()
+    outside = adjusted & (distance > 0.0)
+    moved[outside] = nearest[outside] + reach * offset[outside] / distance[outside, None]
+    inside = adjusted & (distance == 0.0)
+    if inside.any():
+        p = local[inside]
+        to_face = np.stack((half[0] + p[:, 0], half[0] - p[:, 0], half[1] + p[:, 1], half[1] - p[:, 1]), 1)
+        face = np.argmin(to_face, axis=1)
+        axis, sign = face // 2, np.where(face % 2 == 0, -1.0, 1.0)
+        rows = np.arange(len(p))
+        p[rows, axis] = sign * (half[axis] + reach)
+        moved[inside] = p
+    return box_pose[:2] + moved @ rotation.T, adjusted
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """A compiled stage model and where its state lives.
+
+    Attributes:
+        model: the model; qpos0: ``[nq]`` start state with the box at rest (its contact equilibrium on the
+            table, found once so that no episode starts with the box dropping into the soft contact) and
+            the rod at the origin; rod: the rod's ``qpos`` slice (x, y); box_joints: the box's joint kind.
+    """
+
+    model: mujoco.MjModel
+    qpos0: np.ndarray
+    rod: slice
+    box_joints: str
+
+    def box_pose(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Box centre ``x, y`` and yaw ``[..., 3]`` (yaw wrapped to ``(-pi, pi]`` for the free box) and the
+        tilt ``[...]`` (rad) of states ``qpos [..., nq]``."""
+        if self.box_joints == "planar":  # slides from the start centre, hinge = yaw, never tilted
+            pose = qpos[..., [0, 1, 3]] + [BOX_START[0], BOX_START[1], 0.0]
+            return pose, np.zeros(qpos.shape[:-1])
+        quat = qpos[..., 3:7]
+        tilt = 2.0 * np.arcsin(np.clip(np.hypot(quat[..., 1], quat[..., 2]), 0.0, 1.0))
+        return np.concatenate((qpos[..., :2], _yaw(quat)[..., None]), axis=-1), tilt
+
+
+@functools.lru_cache(maxsize=16)
+def _scene(options: PhysicsOptions) -> _Scene:
+    model = build_model("stage", options)
+    rod_x = model.jnt_qposadr[model.joint("rod_x").id]
+    rod = slice(int(rod_x), int(rod_x) + 2)
+    data = mujoco.MjData(model)
+    if options.box_joints == "planar":
+        data.qpos[model.jnt_qposadr[model.joint("box_yaw").id]] = BOX_START[2]
+    mujoco.mj_step(model, data, nstep=_steps(0.5, options.timestep, "box settling"))  # rod at the origin
+    qpos0 = np.zeros(model.nq)
+    if options.box_joints == "planar":
+        qpos0[2], qpos0[3] = data.qpos[2], BOX_START[2]  # keep only the settled height
+    else:
+        qpos0[:7] = [BOX_START[0], BOX_START[1], data.qpos[2], *_yaw_quaternion(BOX_START[2])]
+    return _Scene(model, qpos0, rod, options.box_joints)
+
+
+def _yaw_quaternion(yaw: float) -> list[float]:
+    return [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+
+
+@dataclass(frozen=True)
+class _Schedule:
+    """Controls and sampling of one episode layout, shared by all paths with ``T`` knots.
+
+    The servo targets are evaluated in Hermite form, from the knot values ``y`` and slopes ``m`` of the
+    interval a control interval falls in, with fixed weights and elementwise arithmetic. A product with a
+    dense ``[U, T]`` weight matrix would be shorter, but BLAS sums in an order that depends on the matrix
+    sizes, so the controls (and everything after them) would change in the last bits with the number of
+    paths or the simulation segment: results would no longer be reproducible path by path.
+
+    Attributes:
+        interval: ``[U]`` knot interval ``k`` (between knots ``k`` and ``k + 1``) of each control interval
+            of the push and the settling phase.
+        position, velocity: ``[U, 4]`` weights of ``(y_k, m_k, y_k+1, m_k+1)`` giving the servo's position
+            and velocity targets.
+        slopes: ``[T, T]`` weights of the knot values giving the knot slopes (zero for linear paths).
+        control_period: physics steps per control interval.
+        sample_steps: ``[W]`` sorted physics-step counts at which the state is recorded (0: the start).
+        knot_lower, knot_weight: ``[T]`` knot ``k`` lies between ``sample_steps[knot_lower[k]]`` and the
+            next sample, at linear weight ``knot_weight[k]`` on the latter.
+    """
+
+    interval: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    slopes: np.ndarray
+    control_period: int
+    sample_steps: np.ndarray
+    knot_lower: np.ndarray
+    knot_weight: np.ndarray
+
+    @property
+    def num_steps(self) -> int:
+        return self.interval.shape[0] * self.control_period
+
+
+@functools.lru_cache(maxsize=32)
+def _schedule(num_knots: int, settings: PushSettings) -> _Schedule:
+    dt, hold = settings.options.timestep, settings.control_period
+    push = _steps(settings.duration, settings.control_dt, "duration")
+    settle = _steps(settings.settle, settings.control_dt, "settle")
+    knot_times = np.linspace(0.0, settings.duration, num_knots)
+    spacing = knot_times[1]
+    midpoints = (np.arange(push) + 0.5) * settings.control_dt
+    interval = np.minimum((midpoints / spacing).astype(int), num_knots - 2)
+    tau = midpoints / spacing - interval
+    if settings.interpolation == "cubic":
+        slopes = CubicSpline(knot_times, np.eye(num_knots), axis=0)(knot_times, 1)
+        position = np.stack(
+            (
+                2 * tau**3 - 3 * tau**2 + 1,
+                (tau**3 - 2 * tau**2 + tau) * spacing,
+                3 * tau**2 - 2 * tau**3,
+                (tau**3 - tau**2) * spacing,
+            ),
+            axis=1,
+        )
+        velocity = np.stack(
+            (
+                (6 * tau**2 - 6 * tau) / spacing,
+                3 * tau**2 - 4 * tau + 1,
+                (6 * tau - 6 * tau**2) / spacing,
+                3 * tau**2 - 2 * tau,
+            ),
+            axis=1,
+        )
+    else:
+        slopes = np.zeros((num_knots, num_knots))
+        zero = np.zeros_like(tau)
+        position = np.stack((1 - tau, zero, tau, zero), axis=1)
+        velocity = np.stack((zero - 1 / spacing, zero, zero + 1 / spacing, zero), axis=1)
+    # settling: hold the last knot (y_k+1 of the last interval) with zero velocity
+    interval = np.concatenate((interval, np.full(settle, num_knots - 2)))
+    position = np.concatenate((position, np.tile([0.0, 0.0, 1.0, 0.0], (settle, 1))))
+    velocity = np.concatenate((velocity, np.zeros((settle, 4))))
+    # knots fall between physics steps in general (2.5 s / 49 is not a multiple of dt): record the two
+    # steps around each knot and interpolate; the settling phase is sampled every ~50 ms only to unwrap
+    # the yaw safely up to the final state
+    fractional = knot_times / dt
+    lower = np.floor(fractional + 1e-9).astype(int)
+    weight = np.where(fractional - lower > 1e-9, fractional - lower, 0.0)
+    total = (push + settle) * hold
+    settle_samples = np.linspace(push * hold, total, max(2, round(settings.settle / 0.05) + 1)).round()
+    steps = np.unique(
+        np.concatenate((lower, np.minimum(lower + 1, total), settle_samples.astype(int), [total]))
+    )
+    knot_lower = np.searchsorted(steps, lower)
+    return _Schedule(interval, position, velocity, slopes, hold, steps, knot_lower, weight)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Planned paths with their knot slopes, each ``[N, T, 2]``."""
+
+    values: np.ndarray
+    slopes: np.ndarray
+
+    @classmethod
+    def of(cls, paths: np.ndarray, schedule: _Schedule) -> _Plan:
+        slopes = np.zeros_like(paths)
+        for j in range(paths.shape[1]):  # a fixed order of sums, whatever N (see _Schedule)
+            slopes += schedule.slopes[None, :, j, None] * paths[:, j, None, :]
+        return cls(paths, slopes)
+
+    def __len__(self) -> int:
+        return self.values.shape[0]
+
+    def __getitem__(self, index) -> _Plan:
+        return _Plan(self.values[index], self.slopes[index])
+
+    def controls(self, schedule: _Schedule, first: int, count: int) -> np.ndarray:
+        """Servo controls ``[N, count, 4]`` (``x*, y*, vx*, vy*``) of physics steps ``first`` to
+        ``first + count - 1``."""
+        intervals = np.arange(first, first + count) // schedule.control_period
+        k = schedule.interval[intervals]
+        terms = (self.values[:, k], self.slopes[:, k], self.values[:, k + 1], self.slopes[:, k + 1])
+        out = np.empty((len(self), count, 4))
+        for columns, weights in ((slice(0, 2), schedule.position), (slice(2, 4), schedule.velocity)):
+            w = weights[intervals]
+            out[:, :, columns] = (
+                w[None, :, 0, None] * terms[0]
+                + w[None, :, 1, None] * terms[1]
+                + w[None, :, 2, None] * terms[2]
+                + w[None, :, 3, None] * terms[3]
+            )
+        return out
+
+
+def _run_batch(
+    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
+) -> np.ndarray:
+    """States ``[N, W, nq]`` (``qpos`` at ``schedule.sample_steps``) from a ``mujoco.batch.Batch``, stepped
+    in segments so that only ``N x _SEGMENT_STEPS`` controls and records exist at a time."""
+    n = len(plan)
+    batch = Batch(model, n, nthread=nthread)
+    batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+    batch.bind("qpos")[:] = qpos0
+    samples = np.empty((n, len(schedule.sample_steps), model.nq))
+    samples[:, 0] = qpos0  # sample_steps[0] is 0
+    for first in range(0, schedule.num_steps, _SEGMENT_STEPS):
+        count = min(_SEGMENT_STEPS, schedule.num_steps - first)
+        record = batch.rollout(count, plan.controls(schedule, first, count), record=("qpos",))["qpos"]
+        _gather(samples, schedule.sample_steps, record, first)
+    return samples
+
+
+def _gather(samples: np.ndarray, steps: np.ndarray, record: np.ndarray, first: int) -> None:
+    """Copy the recorded states of the sample steps in ``first+1 ... first+len`` into ``samples``
+    (``record[:, j]`` is the state after physics step ``first + j``, i.e. at step count ``first + j + 1``)."""
+    wanted = np.flatnonzero((steps > first) & (steps <= first + record.shape[1]))
+    samples[:, wanted] = record[:, steps[wanted] - first - 1]
+
+
+def _run_rollout(
+    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
+) -> np.ndarray:
+    """As ``_run_batch`` with ``mujoco.rollout``: it records the whole horizon, so the paths go in chunks
+    (the solver's warm start is not part of the state it takes, so the horizon cannot be split). The
+    ``mjSTATE_FULLPHYSICS`` state is time, qpos, qvel (the scene has no actuator or plugin state)."""
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(model, spec)
+    data = mujoco.MjData(model)
+    initial = np.empty((len(plan), nstate))
+    for i, q in enumerate(qpos0):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = q
+        mujoco.mj_getState(model, data, initial[i], spec)
+    chunk = max(nthread, int(2**25 // (schedule.num_steps * (nstate + 4) * 8)))  # ~32 MiB of records
+    datas = [mujoco.MjData(model) for _ in range(nthread)]
+    samples = np.empty((len(plan), len(schedule.sample_steps), model.nq))
+    samples[:, 0] = qpos0
+    with mujoco.rollout.Rollout(nthread=nthread) as pool:
+        for start in range(0, len(plan), chunk):
+            part = slice(start, start + chunk)
+            control = plan[part].controls(schedule, 0, schedule.num_steps)
+            state, _ = pool.rollout(model, datas, initial[part], control)
+            _gather(samples[part], schedule.sample_steps, state[:, :, 1 : 1 + model.nq], 0)
+    return samples
+
+
+def _run_threads(
+    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
+) -> np.ndarray:
+    """As ``_run_batch`` with one ``MjData`` per path stepped from Python on a thread pool."""
+    steps = schedule.sample_steps
+    samples = np.empty((len(plan), len(steps), model.nq))
+
+    def run(i: int) -> None:
+        data = mujoco.MjData(model)
+        data.qpos[:] = qpos0[i]
+        samples[i, 0] = qpos0[i]
+        control = plan[i : i + 1].controls(schedule, 0, schedule.num_steps)[0]
+        done, hold = 0, schedule.control_period
+        for j, target in enumerate(steps[1:], start=1):
+            while done < target:  # step hold by hold, stopping at the sample steps
+                count = min(hold - done % hold, target - done)
+                data.ctrl[:] = control[done]
+                mujoco.mj_step(model, data, nstep=count)
+                done += count
+            samples[i, j] = data.qpos
+
+    with ThreadPoolExecutor(max_workers=nthread) as pool:
+        list(pool.map(run, range(len(plan))))
+    return samples
+
+
+_BACKENDS = {"batch": _run_batch, "rollout": _run_rollout, "threads": _run_threads}
+
+
+def _yaw(quaternions: np.ndarray) -> np.ndarray:
+    """Yaw (rad, in ``(-pi, pi]``) of ``[..., 4]`` unit quaternions ``(w, x, y, z)``."""
+    w, x, y, z = np.moveaxis(quaternions, -1, 0)
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def simulate(
+    paths: np.ndarray,
+    settings: PushSettings | None = None,
+    *,
+    nthread: int = 1,
+    backend: str = "batch",
+) -> PushResult:
+    """Execute planned rod paths in the stage scene, one independent episode per path.
+
+    Args:
+        paths: ``[N, T, 2]`` planned rod positions (m, world frame) at the ``T`` knots.
+        settings: physics and timing (``PushSettings()``, the converged defaults, when None).
+        nthread: threads to simulate on (the episodes are spread over them).
+        backend: ``"batch"`` (``mujoco.batch``), ``"rollout"`` (``mujoco.rollout``) or ``"threads"``.
+
+    Returns:
+        The final box poses, executed rod paths and box poses at the knots (``PushResult``).
+    """
+    settings = settings or PushSettings()
+    paths = np.ascontiguousarray(paths, dtype=np.float64)
+    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
+        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
+    if not np.isfinite(paths).all():
+        raise ValueError("paths contain NaN or infinite values")
+    if backend not in _BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose from {list(BACKENDS)}")
+    if nthread < 1:
+        raise ValueError("nthread must be at least 1")
+    n, num_knots = paths.shape[:2]
+    scene = _scene(settings.options)
+    schedule = _schedule(num_knots, settings)
+    start, adjusted = resolve_start(paths[:, 0])
+    qpos0 = np.repeat(scene.qpos0[None], n, axis=0)
+    qpos0[:, scene.rod] = start
+    if n == 0:
+        samples = np.empty((0, len(schedule.sample_steps), scene.model.nq))
+    else:
+        samples = _BACKENDS[backend](scene.model, qpos0, schedule, _Plan.of(paths, schedule), nthread)
+
+    box, tilt = scene.box_pose(samples)
+    # the free box's yaw comes from quaternions: unwrap it over the samples (>= 20 per second, while the
+    # box cannot turn by pi in 50 ms), measured from the start; the hinge of the planar box is continuous
+    box[:, :, 2] = np.unwrap(box[:, :, 2], axis=1)
+    box[:, :, 2] += BOX_START[2] - box[:, :1, 2]
+    rod = samples[:, :, scene.rod]
+    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
+    upper = np.minimum(lower + 1, samples.shape[1] - 1)
+    return PushResult(
+        final_pose=box[:, -1].copy(),
+        rod_path=(1.0 - weight) * rod[:, lower] + weight * rod[:, upper],
+        box_path=(1.0 - weight) * box[:, lower] + weight * box[:, upper],
+        start=start,
+        start_adjusted=adjusted,
+        final_tilt=tilt[:, -1].copy(),
+    )
+
+
+# ------------------------------------------------------------------------------------ convergence check
+#: The reference of the convergence check: a 0.5 ms step with MuJoCo's default (Euler) integrator, the
+#: solver and cone of fancy_gym (Newton, elliptic, tolerance 1e-10), controls every step.
+REFERENCE_SETTINGS = PushSettings(options=PhysicsOptions(timestep=0.0005, integrator="euler"))
+POSITION_TOLERANCE = 0.002  # m
+ANGLE_TOLERANCE = 0.02  # rad
+
+
+def _minimum_jerk(start: np.ndarray, end: np.ndarray, num_knots: int) -> np.ndarray:
+    """``[T, 2]`` straight path from ``start`` to ``end`` with a minimum-jerk (smooth, rest-to-rest)
+    timing, the shape of a calm hand-guided push."""
+    s = np.linspace(0.0, 1.0, num_knots)[:, None]
+    return start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (np.asarray(end) - start)
+
+
+def reference_pushes(num_knots: int = 50) -> dict[str, np.ndarray]:
+    """The convergence check's planned paths ``[T, 2]`` by name; each starts 4 cm clear of the box.
+
+    * ``straight``: along +x through the box centre, 30 cm (translation only);
+    * ``left`` / ``right``: the same 3 cm to the left (+y) / right (-y) of the centre: the box turns
+      clockwise / anticlockwise while it is pushed;
+    * ``long``: along +y from the box's -y side through its centre, 45 cm, faster (peak 0.34 m/s);
+    * ``curve``: a quadratic Bezier curve that starts along +x and bends to the left;
+    * ``towards``: along -x from the far side towards the robot, 2 cm to the left, 25 cm;
+    * ``corner``: along +x 4 cm to the left, 30 cm: the rod slides off the box's corner;
+    * ``nudge``: along +x through the centre, 8 cm: the box moves about 3 cm, then static friction holds it;
+    * ``inside``: starts 3 cm inside the box's -x face, 1 cm to the left, then 20 cm along +x: the rod
+      starts moved out of the box (``resolve_start``) and the servo shoves the box away at once.
+    """
+    x0, y0 = BOX_START[:2]
+    clear = BOX_HALF_SIZE[0] + ROD_RADIUS + 0.04
+    behind, beyond, side = x0 - clear, x0 + clear, y0 - BOX_HALF_SIZE[1] - ROD_RADIUS - 0.04
+
+    def along_x(start: float, length: float, offset: float) -> np.ndarray:
+        return _minimum_jerk(np.array([start, y0 + offset]), [start + length, y0 + offset], num_knots)
+
+    pushes = {
+        "straight": along_x(behind, 0.30, 0.0),
+        "left": along_x(behind, 0.30, 0.03),
+        "right": along_x(behind, 0.30, -0.03),
+        "long": _minimum_jerk(np.array([x0, side]), [x0, y0 + 0.35], num_knots),
+    }
+    s = _minimum_jerk(np.zeros(1), np.ones(1), num_knots)
+    control = np.array([[behind, y0], [x0 + 0.15, y0], [x0 + 0.22, y0 + 0.15]])
+    pushes["curve"] = (1 - s) ** 2 * control[0] + 2 * s * (1 - s) * control[1] + s**2 * control[2]
+    pushes["towards"] = along_x(beyond, -0.25, 0.02)
+    pushes["corner"] = along_x(behind, 0.30, 0.04)
+    pushes["nudge"] = along_x(behind, 0.08, 0.0)
+    pushes["inside"] = along_x(x0 - BOX_HALF_SIZE[0] + 0.03, 0.20, 0.01)
+    return pushes
+
+
+@dataclass
+class ConvergenceErrors:
+    """Final-pose errors of candidate settings against the reference, per reference push.
+
+    Attributes:
+        names: the pushes; position: ``[P]`` box-centre distance (m); angle: ``[P]`` |yaw difference|
+            (rad); reference, candidate: ``[P, 3]`` final poses.
+    """
+
+    names: list[str]
+    position: np.ndarray
+    angle: np.ndarray
+    reference: np.ndarray
+    candidate: np.ndarray
+
+    @property
+    def within_tolerance(self) -> bool:
+        return bool((self.position <= POSITION_TOLERANCE).all() and (self.angle <= ANGLE_TOLERANCE).all())
+
+
+def random_pushes(count: int, seed: int = 0, num_knots: int = 50) -> dict[str, np.ndarray]:
+    """``count`` seeded random straight pushes ``[T, 2]`` (names ``random-00``, ...), the validation set
+    of the convergence check: a direction uniform on the circle, a lateral offset of the push line from
+    the box centre uniform in +-4.5 cm (up to the corner), a start 2-5 cm behind a 6 cm circle around the
+    centre (near the corners inside the box, then moved out by ``resolve_start``), 10-35 cm long."""
+    rng = np.random.default_rng(seed)
+    pushes = {}
+    for i in range(count):
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        direction = np.array([math.cos(angle), math.sin(angle)])
+        normal = np.array([-direction[1], direction[0]])
+        offset, gap, length = rng.uniform(-0.045, 0.045), rng.uniform(0.02, 0.05), rng.uniform(0.10, 0.35)
+        start = BOX_START[:2] - (0.06 + gap) * direction + offset * normal
+        pushes[f"random-{i:02d}"] = _minimum_jerk(start, start + length * direction, num_knots)
+    return pushes
+
+
+def convergence_errors(
+    candidate: PushSettings,
+    reference: PushSettings = REFERENCE_SETTINGS,
+    pushes: dict[str, np.ndarray] | None = None,
+    nthread: int = 1,
+    reference_poses: np.ndarray | None = None,
+) -> ConvergenceErrors:
+    """Simulate ``pushes`` (name -> ``[T, 2]``; by default ``reference_pushes()``) under both settings and
+    compare the final poses; ``reference_poses [P, 3]`` skips the reference simulation when known."""
+    pushes = reference_pushes() if pushes is None else pushes
+    paths = np.stack(list(pushes.values()))
+    if reference_poses is None:
+        reference_poses = simulate(paths, reference, nthread=nthread).final_pose
+    poses = simulate(paths, candidate, nthread=nthread).final_pose
+    return ConvergenceErrors(
+        names=list(pushes),
+        position=np.linalg.norm(poses[:, :2] - reference_poses[:, :2], axis=1),
+        angle=np.abs(poses[:, 2] - reference_poses[:, 2]),
+        reference=reference_poses,
+        candidate=poses,
+    )
+
+
+def with_options(settings: PushSettings, **options) -> PushSettings:
+    """``settings`` with some ``PhysicsOptions`` fields replaced."""
+    return replace(settings, options=replace(settings.options, **options))
