@@ -31,38 +31,60 @@ def gaussian_kl(mean_a, chol_a, mean_b, chol_b) -> torch.Tensor:
     )
 
 
-def test_bfloat16_rewards_give_the_same_more_step():
+#: (task, contexts, samples per component, discriminator): each task's paper settings (Table 2).
+SETTINGS = [
+    ("planar-reacher", 4, 512, DiscriminatorConfig(reward_precision="float32")),
+    (
+        "panda-reacher",
+        2,
+        1536,
+        DiscriminatorConfig(
+            layers=3, channels=64, kernel_size=7, chunk_size=1024, reward_precision="float32"
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("task_name", "num_contexts", "num_samples", "config"), SETTINGS, ids=lambda v: str(v)[:14]
+)
+def test_bfloat16_rewards_give_the_same_more_step(task_name, num_contexts, num_samples, config):
     torch.manual_seed(0)
-    task = get_task("planar-reacher")
+    task = get_task(task_name)
+    T, D = task.num_steps, task.promp.num_params
     rng = np.random.default_rng(0)
-    contexts = task.sample_contexts(4, rng)
+    contexts = task.sample_contexts(num_contexts, rng)
     demos = task.expert(contexts, 5, rng)
-    expert = task.descriptors(demos.trajectories.reshape(-1, 30, 5), np.repeat(contexts, 5, 0)).float()
+    flat = demos.trajectories.reshape(-1, T, task.promp.num_dof)
+    expert = task.descriptors(flat, np.repeat(contexts, 5, 0)).float()
     generator = torch.Generator().manual_seed(0)
-    policies = GaussianMixtures.initial(4, 5, 25, 1.0, 1.0, generator)
-    config = DiscriminatorConfig(reward_precision="float32")
-    ensemble = DiscriminatorEnsemble(config, 4, 30, seed=0)
+    C, K = num_contexts, 5
+    policies = GaussianMixtures.initial(C, K, D, 1.0, 1.0, generator)
+    ensemble = DiscriminatorEnsemble(config, 4, T, seed=0)
     for _ in range(5):  # a few VIGOR-like fits so the networks are trained, not random
-        learner = policies.sample(10, generator).reshape(-1, 25)
+        learner = policies.sample(10, generator).reshape(-1, D)
         descriptors = task.rollout(
             learner.float(), torch.as_tensor(contexts).float().repeat_interleave(10, 0)
         )
-        ensemble.fit(expert, descriptors.reshape(1, 40, 30, 4).expand(5, -1, -1, -1).contiguous())
+        ensemble.fit(expert, descriptors.reshape(1, C * 10, T, 4).expand(5, -1, -1, -1).contiguous())
 
-    samples = policies.sample_per_component(512, generator)  # [4, 5, 512, 25]
-    repeated = torch.as_tensor(contexts).float().repeat_interleave(5 * 512, 0)
-    descriptors = task.rollout(samples.reshape(-1, 25).float(), repeated)
+    samples = policies.sample_per_component(num_samples, generator)  # [C, K, S, D]
+    repeated = torch.as_tensor(contexts).float().repeat_interleave(K * num_samples, 0)
+    descriptors = task.rollout(samples.reshape(-1, D).float(), repeated)
     rewards32 = ensemble.reward(descriptors)
     ensemble.config = dataclasses.replace(config, reward_precision="bfloat16")
     rewards16 = ensemble.reward(descriptors)
     assert torch.corrcoef(torch.stack((rewards32, rewards16)))[0, 1] > 0.999
 
-    means, chols = policies.means.reshape(20, 25), policies.chols.reshape(20, 25, 25)
+    B = C * K
+    means, chols = policies.means.reshape(B, D), policies.chols.reshape(B, D, D)
     steps = [
         more_step(
             means,
             chols,
-            fit_quadratic_surrogate(samples.reshape(20, 512, 25), r.reshape(20, 512), means, chols),
+            fit_quadratic_surrogate(
+                samples.reshape(B, num_samples, D), r.reshape(B, num_samples), means, chols
+            ),
             0.2,
         )
         for r in (rewards32, rewards16)
@@ -70,7 +92,7 @@ def test_bfloat16_rewards_give_the_same_more_step():
     assert all((step.status == 0).all() for step in steps)
     # Both steps move each component by KL 0.2 from the old one; they land within a small fraction of that.
     kl_between = gaussian_kl(steps[1].mean, steps[1].chol, steps[0].mean, steps[0].chol)
-    assert kl_between.max() < 1e-3, kl_between  # measured: 6e-6
+    assert kl_between.max() < 1e-3, kl_between  # measured: planar 5e-6, Panda 2e-6
 
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16", "auto"])
