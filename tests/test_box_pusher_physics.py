@@ -46,8 +46,7 @@ def test_scene_parameters() -> None:
     lowest = data.geom_xpos[rod.id][2] - model.geom_size[rod.id][1] - ROD_RADIUS
     assert lowest == pytest.approx(ROD_CLEARANCE)
     assert build_model(options=PhysicsOptions(box_joints="free")).nq == 9
-    with pytest.raises(NotImplementedError):
-        build_model("panda")
+    assert build_model("panda").nu == 7  # the arm's joint servos drive the rod
     with pytest.raises(ValueError, match="solver"):
         build_model(options=PhysicsOptions(solver="pgs"))
 

@@ -66,7 +66,7 @@ def _setup_run(config):
 @app.command()
 @user_errors
 def train(
-    task: Annotated[str, typer.Argument(help="The task: planar-reacher, panda-reacher.")],
+    task: Annotated[str, typer.Argument(help="The task: planar-reacher, panda-reacher, box-pusher.")],
     method: Annotated[str, typer.Option(help="Learning method.")] = "vigor",
     demos: Annotated[str, typer.Option(help="'builtin' or a dataset .npz file.")] = "builtin",
     config: Annotated[Path | None, typer.Option(help="YAML file with config overrides.")] = None,
@@ -138,7 +138,8 @@ def train(
 def _print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['method']} on {summary['task']} (seed {summary['seed']})")
     table.add_column("split")
-    keys = ("success_rate", "distance_to_boundary", "distinct_solutions")
+    keys = ("success_rate", "distance_to_boundary", "distance_to_target", "distinct_solutions")
+    keys = tuple(k for k in keys if any(k in summary.get(split, {}) for split in ("train", "test")))
     for key in keys:
         table.add_column(key)
     for split in ("train", "test", "expert"):
@@ -195,7 +196,7 @@ def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> N
 @demos_app.command("generate")
 @user_errors
 def demos_generate(
-    task: Annotated[str, typer.Argument(help="planar-reacher, panda-reacher")],
+    task: Annotated[str, typer.Argument(help="planar-reacher, panda-reacher, box-pusher")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
     contexts: Annotated[
         int | None, typer.Option(help="Number of contexts (default: the built-in dataset's).")

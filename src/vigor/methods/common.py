@@ -199,6 +199,7 @@ def write_plots(
                 run.plots / f"{split}_target_distances.png",
                 title=f"{title}: distance to the targets (mean path per component)",
             )
+        task.extra_plots(splits[split], contexts, run.plots, prefix=split)
     plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png")
 
 

@@ -16,10 +16,17 @@ def _panda_reacher(descriptor: str = "geometric") -> Task:
     return PandaReacher(descriptor=descriptor)
 
 
+def _box_pusher(descriptor: str = "geometric") -> Task:
+    from vigor.tasks.box_pusher.task import BoxPusher
+
+    return BoxPusher(descriptor=descriptor)
+
+
 #: Task name (as used on the command line) -> constructor taking the descriptor variant.
 TASKS: dict[str, Callable[..., Task]] = {
     "planar-reacher": PlanarReacher,
     "panda-reacher": _panda_reacher,
+    "box-pusher": _box_pusher,
 }
 
 

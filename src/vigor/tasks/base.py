@@ -95,6 +95,11 @@ class Task(ABC):
     ) -> None:
         """Draw per context the sample paths ``[K, S, T, P]`` and mean paths ``[K, T, P]`` per component."""
 
+    def extra_plots(self, evaluation, contexts: np.ndarray, directory, prefix: str) -> None:
+        """Task-specific figures of a split's final policies beyond the path plot (none by default);
+        files go to ``directory`` named ``{prefix}_*.png``."""
+        return None
+
     # ------------------------------------------------------------------ shared
     @property
     def num_features(self) -> int:

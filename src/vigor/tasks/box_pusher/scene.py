@@ -11,9 +11,12 @@ Modes:
   holding the rod with a fixed height and a downward orientation (paper C.3): the servo is stiff enough to
   track the planned path in free space but yields when the rod pushes the 2 kg box, so the executed path
   deviates from the planned one during contact as in the paper's Figure 10.
-* ``panda`` (later): the same table and box (``add_table``, ``add_box``, ``set_physics_options``) added to
-  the arm's spec from ``vigor/assets/panda.xml``, with the rod mounted on the arm's flange instead of on
-  ``add_stage_rod``'s stage.
+* ``panda`` (:func:`panda_spec`): the same table and box (``add_table``, ``add_box``,
+  ``set_physics_options``) added to the arm's spec from ``vigor/assets/panda.xml``, with the rod mounted on
+  the arm's ``hand`` body, pointing down along the hand's approach axis, its lowest point
+  ``PANDA_ROD_EXTENSION`` beyond the grasp target (site ``rod_tip``). The arm's joint servos are driven by
+  inverse kinematics (``physics.simulate_panda``) so that the tip follows the planned x-y path at
+  ``ROD_CLEARANCE`` above the table with the hand pointing straight down.
 
 Physical parameters follow fancy_gym's box-pushing scene (box mass 2.0 kg, friction 0.3, elliptic cones,
 impratio 3, Newton solver); the box there is a 10 x 10 x 2 cm plate with thin walls, here a 10 cm cube.
@@ -195,18 +198,22 @@ def add_box(spec: mujoco.MjSpec, start: np.ndarray = BOX_START, joints: str = "p
     return body
 
 
-def add_rod_geom(body: mujoco.MjsBody, tip: np.ndarray) -> mujoco.MjsGeom:
-    """Add the rod to ``body``: a vertical capsule (analytic capsule-box contacts) whose lowest point is
-    ``tip`` in the body's frame. Shared by the stage and, later, the Panda's flange."""
+def add_rod_geom(
+    body: mujoco.MjsBody, tip: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), mass: float = ROD_MASS
+) -> mujoco.MjsGeom:
+    """Add the rod to ``body``: a capsule (analytic capsule-box contacts) whose lowest point is ``tip`` in
+    the body's frame and whose axis points from there along ``up`` (body frame; world up for the stage,
+    the hand's ``-z`` for the Panda). Shared by the stage and the Panda's hand."""
     tip = np.asarray(tip, dtype=float)
-    bottom = tip + [0.0, 0.0, ROD_RADIUS]
-    top = tip + [0.0, 0.0, ROD_LENGTH - ROD_RADIUS]
+    up = np.asarray(up, dtype=float) / np.linalg.norm(up)
+    bottom = tip + ROD_RADIUS * up
+    top = tip + (ROD_LENGTH - ROD_RADIUS) * up
     return body.add_geom(
         name="rod",
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,
         fromto=np.concatenate((bottom, top)),
         size=[ROD_RADIUS, 0.0, 0.0],
-        mass=ROD_MASS,
+        mass=mass,
         contype=_ROD_BITS,
         conaffinity=_ROD_BITS,
         rgba=[0.3, 0.3, 0.35, 1.0],
@@ -246,10 +253,39 @@ def stage_spec(options: PhysicsOptions | None = None) -> mujoco.MjSpec:
     return spec
 
 
+#: Distance of the rod's lowest point beyond the Panda's grasp target along the hand's approach axis, m:
+#: with the tip ROD_CLEARANCE above the table the grasp target is 16 cm up and the hand clears the 10 cm
+#: box by 6 cm.
+PANDA_ROD_EXTENSION = 0.15
+#: The rod on the Panda is light (an aluminium tube): the wrist's servos carry it.
+PANDA_ROD_MASS = 0.1
+#: Joint angles (joints 1-7, rad) the inverse kinematics starts from: the Panda's "ready" posture, the hand
+#: pointing straight down in front of the robot.
+PANDA_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def panda_spec(options: PhysicsOptions | None = None) -> mujoco.MjSpec:
+    """The ``panda`` scene: ``vigor/assets/panda.xml`` with table, box and the rod on body ``hand``
+    (site ``rod_tip`` at its lowest point)."""
+    from vigor.tasks.panda_kinematics import panda_mjcf_path
+
+    spec = mujoco.MjSpec.from_file(str(panda_mjcf_path()))
+    spec.modelname = "box_pusher_panda"
+    options = options or PhysicsOptions()
+    set_physics_options(spec, options)
+    add_table(spec)
+    add_box(spec, joints=options.box_joints)
+    hand = spec.body("hand")
+    tip = np.array([0.0, 0.0, 0.105 + PANDA_ROD_EXTENSION])  # the grasp target is 0.105 along the hand's z
+    add_rod_geom(hand, tip=tip, up=(0.0, 0.0, -1.0), mass=PANDA_ROD_MASS)
+    hand.add_site(name="rod_tip", pos=tip)
+    return spec
+
+
 def build_model(mode: str = "stage", options: PhysicsOptions | None = None) -> mujoco.MjModel:
-    """Compile the scene of ``mode``; only ``stage`` exists so far."""
+    """Compile the scene of ``mode`` (``stage`` or ``panda``)."""
     if mode == "stage":
         return stage_spec(options).compile()
     if mode == "panda":
-        raise NotImplementedError("the panda mode (Panda arm holding the rod) is not built yet")
+        return panda_spec(options).compile()
     raise ValueError(f"unknown Box Pusher scene mode {mode!r}; choose from ['panda', 'stage']")

@@ -1,0 +1,32 @@
+# VIGOR on the Box Pusher: the paper's settings (Table 1, Table 2); see vigor.tasks.box_pusher.task.
+iterations: 200
+descriptor: geometric
+data:
+  num_train_contexts: 6  # the built-in dataset's 6 balanced demonstration contexts (24: --demos FILE)
+  num_test_contexts: 6
+  demos_per_context: 3
+  demonstrations: promp
+policy:
+  num_components: 5
+  # full-rank quadratic surrogate over 14 parameters: 105 + 14 + 1 = 120 coefficients
+  samples_per_component: 160
+  kl_bound: 0.2
+  init_mean_std: 1.0  # parameters are in 0.1 m relative to the box start: knots within ~10 cm of the box
+  init_covariance: 1.0
+discriminator:
+  architecture: cnn
+  num_discriminators: 5
+  layers: 4
+  channels: 128
+  kernel_size: 7
+  dropout: 0.2
+  loss: stepwise
+  learning_rate: 3.0e-4
+  batch_size: 64
+  max_epochs: 50
+  patience: 10
+  warmup: 10
+  validation_split: 0.1
+evaluation:
+  samples_per_component: 5  # paper Table 1; every sample is simulated (~50 episodes/s per core)
+  every: 10
