@@ -250,10 +250,10 @@ def test_missing_file_and_directory(task: PlanarReacher, tmp_path: Path) -> None
 
 def test_unknown_task_without_a_task_object(task: PlanarReacher, tmp_path: Path) -> None:
     path = tmp_path / "demos.npz"
-    _modified(task=np.array("panda-reacher"))(path, small_dataset(task))
+    _modified(task=np.array("table-tennis"))(path, small_dataset(task))
     with pytest.raises(UserError) as error:
         load_dataset(path)
-    assert_one_line_error(error, path, "unknown task 'panda-reacher'", "planar-reacher")
+    assert_one_line_error(error, path, "unknown task 'table-tennis'", "planar-reacher")
 
 
 def test_validate_in_memory(task: PlanarReacher) -> None:
