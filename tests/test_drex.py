@@ -1,0 +1,252 @@
+"""EM+D-REX (paper B.1): the ranking loss, the learned reward's ranking of held-out noise levels, and the
+run directory / resume contract of ``vigor train TASK --method drex``."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+import torch.nn.functional as F
+from typer.testing import CliRunner
+
+from vigor.cli import app
+from vigor.config import DiscriminatorConfig, resolve_config
+from vigor.demos import load_demos
+from vigor.discriminator.ranking import (
+    RankingRewardEnsemble,
+    all_pairs_ranking_loss,
+    bradley_terry,
+    ranking_loss,
+    ranking_quality,
+)
+from vigor.errors import UserError
+from vigor.methods.common import split_data
+from vigor.methods.drex import (
+    fit_em_mixtures,
+    noise_multipliers,
+    noise_ranked_samples,
+    ranked_descriptors,
+    train_drex,
+)
+from vigor.runs import RunDirectory
+from vigor.tasks import get_task
+
+torch.set_num_threads(1)
+
+
+# ------------------------------------------------------------------------------------------ the loss
+def test_ranking_loss_pairs_neighbours_cyclically_and_skips_ties() -> None:
+    returns = torch.tensor([[2.0, 0.0, 1.0, 1.0]], requires_grad=True)
+    levels = torch.tensor([[0, 1, 1, 0]])
+    # pairs (0,1): 0 better; (1,2): tie; (2,3): 3 better; (3,0): tie
+    loss = ranking_loss(returns, levels)
+    first = F.cross_entropy(torch.tensor([[2.0, 0.0]]), torch.tensor([0]))  # softmax over (R_0, R_1)
+    second = F.cross_entropy(torch.tensor([[1.0, 1.0]]), torch.tensor([1]))  # softmax over (R_2, R_3)
+    torch.testing.assert_close(loss, ((first + second) / 2).view(1))
+    loss.sum().backward()
+    # the ties contribute no gradient: R_0 only through (0,1), R_3 only through (2,3)
+    torch.testing.assert_close(returns.grad[0, 0], -torch.sigmoid(torch.tensor(-2.0)) / 2)
+    torch.testing.assert_close(returns.grad[0, 3], -torch.tensor(0.5) / 2)
+
+
+def test_ranking_loss_is_symmetric_and_zero_for_ties_only() -> None:
+    g = torch.Generator().manual_seed(0)
+    r_i, r_j = torch.randn(50, generator=g), torch.randn(50, generator=g)
+    l_i, l_j = torch.randint(3, (50,), generator=g), torch.randint(3, (50,), generator=g)
+    forward, valid = bradley_terry(r_i, r_j, l_i, l_j)
+    backward, valid_back = bradley_terry(r_j, r_i, l_j, l_i)
+    torch.testing.assert_close(forward, backward)
+    assert torch.equal(valid, valid_back) and torch.equal(valid, l_i != l_j)
+    assert bool((forward[~valid] == 0).all())
+    ties = torch.randn(2, 6, requires_grad=True)
+    loss = ranking_loss(ties, torch.full((2, 6), 4))
+    loss.sum().backward()
+    assert torch.equal(loss.detach(), torch.zeros(2)) and torch.equal(ties.grad, torch.zeros(2, 6))
+
+
+def test_all_pairs_loss_and_ranking_quality_match_brute_force() -> None:
+    g = torch.Generator().manual_seed(1)
+    returns, levels = torch.randn(2, 9, generator=g), torch.randint(4, (2, 9), generator=g)
+    expected = []
+    for r, lv in zip(returns, levels, strict=True):
+        losses = [F.softplus(r[j] - r[i]) for i in range(9) for j in range(9) if lv[i] < lv[j]]
+        expected.append(torch.stack(losses).mean())  # each non-tie pair once, better sample first
+    torch.testing.assert_close(all_pairs_ranking_loss(returns, levels), torch.stack(expected))
+    levels = np.array([0, 0, 1, 2, 2, 3])
+    scores = levels.astype(float)
+    assert ranking_quality(-scores, levels) == pytest.approx({"spearman": 1, "pair_accuracy": 1})
+    assert ranking_quality(scores, levels) == pytest.approx({"spearman": -1, "pair_accuracy": 0})
+    assert ranking_quality(np.zeros(6), levels)["pair_accuracy"] == 0.5
+
+
+# ----------------------------------------------------------------------------------- EM and samples
+def test_em_mixtures_clamp_components_and_noise_levels_scale_the_spread() -> None:
+    rng = np.random.default_rng(0)
+    em = fit_em_mixtures(rng.normal(size=(3, 2, 5)), num_components=3, seed=0)
+    assert em.weights.shape == (3, 2) and em.means.shape == em.variances.shape == (3, 2, 5)
+    em = fit_em_mixtures(rng.normal(size=(2, 40, 5)), num_components=1, seed=0)
+    config = resolve_config("planar-reacher", "drex").drex
+    multipliers = noise_multipliers(config)
+    torch.testing.assert_close(multipliers, 0.3 * torch.linspace(1, 5, 5, dtype=torch.float64))
+    samples = noise_ranked_samples(em, multipliers, 4000, torch.Generator().manual_seed(0))
+    assert samples.shape == (5, 2, 4000, 5)
+    ratio = samples.var(dim=2) / em.variances[:, 0]  # [L, Ct, D]: the level's covariance multiplier
+    torch.testing.assert_close(ratio.mean(dim=(1, 2)), multipliers, rtol=0.05, atol=0.0)
+
+
+# ------------------------------------------------------------------------------------ reward quality
+def _oracle_log_density(em, samples: torch.Tensor) -> torch.Tensor:
+    """``[L, Ct, n]`` log-density of ``samples`` ``[L, Ct, n, D]`` under each context's (unscaled) EM
+    mixture: the best statistic to rank them by noise level (a scale family around the EM fit)."""
+    diff = samples[:, :, :, None, :] - em.means[None, :, None]  # [L, Ct, n, K, D]
+    variances = em.variances[None, :, None]
+    component = -0.5 * (diff**2 / variances + variances.log()).sum(-1) + em.weights.log()[None, :, None]
+    return torch.logsumexp(component, dim=-1)
+
+
+def test_learned_reward_ranks_heldout_noise_levels() -> None:
+    """Train on the noise-ranked samples of the built-in planar demonstrations, then score fresh samples
+    of every level: the predicted return must fall with the noise (the whole point of D-REX).
+
+    One EM component (Table 3's Panda value): the built-in demonstrations come in tight clusters of 1-3
+    nearly identical demonstrations, so the paper's 3-component fit leaves noise around them that hardly
+    changes anything (even the exact weight-space density ranks single samples at Spearman -0.3 only).
+    Single samples of neighbouring levels overlap, so the per-sample bar is relative to that oracle.
+    """
+    config = resolve_config("planar-reacher", "drex")
+    task = get_task("planar-reacher")
+    data = split_data(config, task, load_demos("builtin", task), "builtin")
+    em = fit_em_mixtures(data.expert_weights, num_components=1, seed=0)
+    multipliers = noise_multipliers(config.drex)
+    generator = torch.Generator().manual_seed(0)
+    # fewer samples, a smaller ensemble and a faster learning rate than the paper, to stay fast
+    descriptors, levels = ranked_descriptors(
+        task, noise_ranked_samples(em, multipliers, 60, generator), data.train_contexts
+    )
+    small = dataclasses.replace(
+        config.discriminator,
+        num_discriminators=2,
+        channels=32,
+        learning_rate=1e-3,
+        max_epochs=40,
+        warmup=5,
+        patience=10,
+        reward_precision="float32",
+    )
+    reward = RankingRewardEnsemble(small, task.num_features, task.num_steps, seed=0, device="cpu")
+    result = reward.fit(descriptors, levels)
+    L, Ct, n = multipliers.numel(), len(data.train_contexts), 40
+    samples = noise_ranked_samples(em, multipliers, n, generator)  # held out: never trained on
+    heldout, heldout_levels = ranked_descriptors(task, samples, data.train_contexts)
+    returns = reward.reward(heldout)
+    spearman = scipy.stats.spearmanr(returns.numpy(), heldout_levels.numpy()).statistic
+    oracle = scipy.stats.spearmanr(_oracle_log_density(em, samples).flatten(), heldout_levels).statistic
+    assert oracle < -0.8
+    assert spearman < 0.85 * oracle, (spearman, oracle, result)
+    # the levels themselves: in every context the mean held-out return falls with the noise level
+    level_means = returns.view(L, Ct, n).mean(-1)  # [L, Ct]
+    per_context = [scipy.stats.spearmanr(level_means[:, c], np.arange(L)).statistic for c in range(Ct)]
+    assert max(per_context) < -0.8, per_context
+    assert result["validation_spearman"] > 0.6
+
+
+# ------------------------------------------------------------------------------------ run directory
+TINY = [
+    "data.num_train_contexts=3", "data.num_test_contexts=2", "policy.num_components=2",
+    "policy.samples_per_component=360", "evaluation.samples_per_component=10", "drex.num_samples=600",
+    "discriminator.num_discriminators=2", "discriminator.channels=8", "discriminator.max_epochs=4",
+    "discriminator.warmup=0", "discriminator.patience=2", "discriminator.learning_rate=1e-3",
+]  # fmt: skip
+
+
+def _set(assignments: list[str]) -> list[str]:
+    return [part for assignment in assignments for part in ("--set", assignment)]
+
+
+def _rows(path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
+        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(handle)]
+
+
+def _summary(path) -> dict:
+    summary = json.loads(path.read_text())
+    summary.pop("wall_time_s")
+    summary["reward_learning"].pop("wall_time_s")
+    return summary
+
+
+def test_cli_run_directory_and_resume_after_interruption(tmp_path) -> None:
+    args = ["train", "planar-reacher", "--method", "drex", "--iterations", "3", "--seed", "4", *_set(TINY)]
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "full")])
+    assert result.exit_code == 0, result.output
+    full = tmp_path / "full"
+    summary = json.loads((full / "summary.json").read_text())
+    assert summary["method"] == "drex" and summary["iterations"] == 3 and summary["seed"] == 4
+    for split in ("train", "test"):
+        assert len(summary[split]["success_rate_per_component"]) == 2
+        for key in ("success_rate", "distance_to_boundary", "distinct_solutions"):
+            assert key in summary[split]
+    learning = summary["reward_learning"]
+    assert learning["em_components"] == 3 and learning["samples_per_level_and_context"] == 40
+    assert len(learning["members"]["validation_spearman"]) == 2 and -1 <= learning["heldout_spearman"] <= 1
+    rows = _rows(full / "metrics.csv")
+    assert [r["iteration"] for r in rows] == ["0", "1", "2"]
+    for column in (
+        "test/success_rate",
+        "train/distinct_solutions",
+        "reward/mean",
+        "policy/failed_duals",
+        "policy/failed_surrogates",
+        "policy/skipped_constant_reward",
+        "reward_learning/validation_spearman",
+    ):
+        assert column in rows[0]
+    assert rows[0]["reward_learning/validation_spearman"] != "" and rows[1]["reward_learning/epochs"] == ""
+    assert "reward_learning" in _rows(full / "timings.csv")[0]
+    for plot in ("train_policies.png", "test_policies.png", "learning_curves.png"):
+        assert (full / "plots" / plot).is_file()
+
+    # interrupted after its second iteration's checkpoint, then resumed from the command line
+    config = resolve_config("planar-reacher", "drex", overrides=TINY, seed=4, iterations=3)
+    task = get_task("planar-reacher")
+    data = split_data(config, task, load_demos("builtin", task), "builtin")
+    run = RunDirectory(tmp_path / "cut")
+    run.write_config(config)
+
+    def interrupt(iteration: int, total: int, row: dict) -> None:
+        if iteration == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_drex(config, task, data, run, progress=interrupt)
+    assert not (run.path / "summary.json").exists()
+    resume = ["train", "planar-reacher", "--method", "drex", "--resume", str(run.path)]
+    resumed = CliRunner().invoke(app, resume)
+    assert resumed.exit_code == 0, resumed.output
+    assert _rows(run.path / "metrics.csv") == rows
+    assert _summary(run.path / "summary.json") == _summary(full / "summary.json")
+    evaluated = CliRunner().invoke(app, ["evaluate", str(full)])
+    assert evaluated.exit_code == 0, evaluated.output
+
+
+def test_missing_weights_is_a_user_error(tmp_path) -> None:
+    config = resolve_config("planar-reacher", "drex", overrides=TINY, iterations=1)
+    task = get_task("planar-reacher")
+    data = dataclasses.replace(
+        split_data(config, task, load_demos("builtin", task), "builtin"), expert_weights=None
+    )
+    with pytest.raises(UserError, match="ProMP weights") as error:
+        train_drex(config, task, data, RunDirectory(tmp_path / "run"))
+    assert "\n" not in str(error.value)
+
+
+def test_ranking_ensemble_rejects_unusable_settings() -> None:
+    with pytest.raises(UserError, match="validation_split"):
+        RankingRewardEnsemble(DiscriminatorConfig(validation_split=0.0), 4, 30, 0)
+    assert math.isnan(ranking_quality(np.ones(3), np.zeros(3))["spearman"])
