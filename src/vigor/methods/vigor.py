@@ -29,13 +29,7 @@ from vigor.methods.common import (
     write_results,
 )
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import (
-    CONSTANT_REWARD,
-    FAILED_DUAL,
-    FAILED_SURROGATE,
-    fit_quadratic_surrogate,
-    more_step,
-)
+from vigor.policy.more import update_components
 from vigor.runs import RunDirectory
 from vigor.tasks.base import Task
 
@@ -93,33 +87,14 @@ def vigor_iteration(
         descriptors = task.rollout(samples.reshape(-1, D).float(), contexts32.repeat_interleave(K * S, dim=0))
     with timer("reward"):
         rewards = state.discriminators.reward(descriptors).reshape(C * K, S)
-    with timer("surrogate"):
-        surrogate = fit_quadratic_surrogate(
-            samples.reshape(C * K, S, D),
-            rewards,
-            policies.means.reshape(C * K, D),
-            policies.chols.reshape(C * K, D, D),
-        )
-    with timer("dual"):
-        step = more_step(
-            policies.means.reshape(C * K, D),
-            policies.chols.reshape(C * K, D, D),
-            surrogate,
-            config.policy.kl_bound,
-        )
-    state.policies = GaussianMixtures(step.mean.reshape(C, K, D), step.chol.reshape(C, K, D, D))
-
-    updated = step.status == 0
+    state.policies, policy_metrics = update_components(
+        policies, samples, rewards, config.policy.kl_bound, timer
+    )
     metrics.update(
         {
             "reward/mean": float(rewards.mean()),
             "reward/std": float(rewards.std(dim=1).mean()),
-            "policy/mean_kl": float(step.kl[updated].mean()) if updated.any() else 0.0,
-            "policy/mean_eta": float(step.eta[updated].mean()) if updated.any() else 0.0,
-            "policy/failed_surrogates": int((step.status == FAILED_SURROGATE).sum()),
-            "policy/failed_duals": int((step.status == FAILED_DUAL).sum()),
-            "policy/skipped_constant_reward": int((step.status == CONSTANT_REWARD).sum()),
-            "policy/mean_component_entropy": float(state.policies.component_entropy().mean()),
+            **policy_metrics,
         }
     )
     return metrics

@@ -18,9 +18,13 @@ term: the discriminator already estimates ``log p*(o) - log q_old(o)`` (see the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 
 import torch
+
+from vigor.policy.gmm import GaussianMixtures
 
 #: Status codes of a component update.
 OK, FAILED_SURROGATE, FAILED_DUAL, CONSTANT_REWARD = 0, 1, 2, 3
@@ -166,12 +170,7 @@ def fit_quadratic_surrogate(
     ]
     scale = torch.where(constant, torch.zeros_like(reward_std[:, 0]), reward_std[:, 0])
     quadratic, linear = quadratic * scale[:, None, None], linear * scale[:, None]
-    ok = (
-        solved
-        & torch.isfinite(quadratic).flatten(1).all(-1)
-        & torch.isfinite(linear).all(-1)
-        & ~constant
-    )
+    ok = solved & torch.isfinite(quadratic).flatten(1).all(-1) & torch.isfinite(linear).all(-1) & ~constant
     return QuadraticSurrogate(quadratic, linear, ok, constant)
 
 
@@ -279,3 +278,44 @@ def more_step(
         kl=torch.where(success, kl, torch.zeros_like(kl)),
         status=status,
     )
+
+
+def update_components(
+    policies: GaussianMixtures,
+    samples: torch.Tensor,
+    rewards: torch.Tensor,
+    kl_bound: float,
+    timer: Callable[[str], AbstractContextManager] | None = None,
+) -> tuple[GaussianMixtures, dict[str, float]]:
+    """One KL-bounded VIPS/MORE step of every component of every context (what VIGOR and EM+D-REX share).
+
+    Args:
+        policies: ``C`` mixtures of ``K`` components over ``D`` parameters.
+        samples: ``[C, K, S, D]`` fresh samples of each component; rewards: ``[C, K, S]`` (or ``[C*K, S]``).
+        timer: ``timer(phase)`` context managers timing the ``surrogate`` and ``dual`` phases.
+
+    Returns:
+        The updated mixtures (a component whose step failed keeps its parameters) and the step's metrics,
+        failures counted (``policy/failed_surrogates``, ``policy/failed_duals``,
+        ``policy/skipped_constant_reward``).
+    """
+    timer = timer or (lambda phase: nullcontext())
+    C, K, S, D = samples.shape
+    means, chols = policies.means.reshape(C * K, D), policies.chols.reshape(C * K, D, D)
+    with timer("surrogate"):
+        surrogate = fit_quadratic_surrogate(
+            samples.reshape(C * K, S, D), rewards.reshape(C * K, S), means, chols
+        )
+    with timer("dual"):
+        step = more_step(means, chols, surrogate, kl_bound)
+    updated = GaussianMixtures(step.mean.reshape(C, K, D), step.chol.reshape(C, K, D, D))
+    ok = step.status == OK
+    metrics = {
+        "policy/mean_kl": float(step.kl[ok].mean()) if ok.any() else 0.0,
+        "policy/mean_eta": float(step.eta[ok].mean()) if ok.any() else 0.0,
+        "policy/failed_surrogates": int((step.status == FAILED_SURROGATE).sum()),
+        "policy/failed_duals": int((step.status == FAILED_DUAL).sum()),
+        "policy/skipped_constant_reward": int((step.status == CONSTANT_REWARD).sum()),
+        "policy/mean_component_entropy": float(updated.component_entropy().mean()),
+    }
+    return updated, metrics
