@@ -130,6 +130,56 @@ class Task(ABC):
             raise ValueError("contexts contain NaN or infinite values")
 
 
+class TwoTargetReacher(Task):
+    """What the planar and the Panda reacher share: a context is two target centres ``[2 P]``; the
+    descriptor variants are ``geometric`` (task-specific, computed joint-major by :meth:`_geometric`),
+    ``angles`` (joint angles + context) and one link-distance variant (distances of every link point of
+    :meth:`link_points` to both targets, point-major, then per-joint squared velocity and acceleration);
+    the metrics are :func:`two_target_metrics`."""
+
+    target_radius: float
+
+    @staticmethod
+    @abstractmethod
+    def _geometric(joints: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
+        """The ``geometric`` descriptors ``[N, T, 4]`` of joint-major angles ``[dof, N, T]``."""
+
+    @abstractmethod
+    def link_points(self, trajectories: torch.Tensor) -> torch.Tensor:
+        """``[N, T, L, P]`` the points of the link-distance descriptor."""
+
+    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        joints = as_tensor(trajectories)
+        contexts = as_tensor(contexts).to(joints.dtype)
+        if self.descriptor == "angles":
+            return torch.cat((joints, contexts[:, None, :].expand(-1, joints.shape[1], -1)), dim=-1)
+        if self.descriptor == "geometric":
+            return self._geometric(joints.permute(2, 0, 1).contiguous(), contexts)
+        velocity, acceleration = squared_differences(joints)
+        points = self.link_points(joints)  # [N, T, L, P]
+        targets = contexts.reshape(-1, 1, 1, 2, points.shape[-1])  # [N, 1, 1, target, P]
+        distances = torch.linalg.vector_norm(points[:, :, :, None, :] - targets, dim=-1)  # [N, T, L, 2]
+        return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
+
+    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        weights = as_tensor(weights)
+        if self.descriptor != "geometric":
+            return super().rollout(weights, contexts)
+        # the hot path of the policy update: joint-major throughout, no [N, T, dof] trajectory
+        return self._geometric(self.promp.rollout_dof_major(weights), as_tensor(contexts).to(weights.dtype))
+
+    def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
+        """End-effector distances to both target centres, ``[N, T, 2]``."""
+        end_effector = self.end_effector_path(trajectories)
+        targets = as_tensor(contexts).to(end_effector.dtype).reshape(-1, 1, 2, end_effector.shape[-1])
+        return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
+
+    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
+        joints = as_tensor(trajectories)
+        distances = self.target_distances(joints, contexts)
+        return two_target_metrics(distances[..., 0], distances[..., 1], self.target_radius, joints)
+
+
 def squared_differences(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-joint squared velocity and acceleration, zero-padded at the start.
 

@@ -17,10 +17,8 @@ from vigor.promp import ProMP, linspace_centres
 from vigor.tasks.base import (
     ArrayLike,
     ExpertDemonstrations,
-    Task,
+    TwoTargetReacher,
     as_tensor,
-    squared_differences,
-    two_target_metrics,
 )
 from vigor.tasks.panda_kinematics import (
     NUM_LINK_POINTS,
@@ -54,7 +52,7 @@ def panda_promp() -> ProMP:
     )
 
 
-class PandaReacher(Task):
+class PandaReacher(TwoTargetReacher):
     """The Panda Reacher. Descriptor variants:
 
     * ``geometric`` (4 per step): distance of the grasp target to each target centre, then the squared
@@ -83,26 +81,6 @@ class PandaReacher(Task):
     def sample_contexts(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return TARGET_CENTRES + rng.uniform(-TARGET_SPREAD, TARGET_SPREAD, size=(n, 6))
 
-    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        joints = as_tensor(trajectories)
-        contexts = as_tensor(contexts).to(joints.dtype)
-        if self.descriptor == "angles":
-            return torch.cat((joints, contexts[:, None, :].expand(-1, joints.shape[1], -1)), dim=-1)
-        if self.descriptor == "geometric":
-            return self._geometric(joints.permute(2, 0, 1).contiguous(), contexts)
-        velocity, acceleration = squared_differences(joints)
-        points = link_origins(joints)  # [N, T, L, 3]
-        targets = contexts.reshape(-1, 1, 1, 2, 3)
-        distances = torch.linalg.vector_norm(points[:, :, :, None, :] - targets, dim=-1)  # [N, T, L, 2]
-        return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
-
-    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        weights = as_tensor(weights)
-        if self.descriptor != "geometric":
-            return super().rollout(weights, contexts)
-        # the hot path of the policy update (92,160 samples per iteration): joint-major throughout
-        return self._geometric(self.promp.rollout_dof_major(weights), as_tensor(contexts).to(weights.dtype))
-
     @staticmethod
     def _geometric(joints: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
         """The 4 geometric features from joint-major angles ``[6, N, T]`` and contexts ``[N, 6]``.
@@ -122,16 +100,9 @@ class PandaReacher(Task):
         out[:, 2:, 3] = second.square().mean(0)
         return out
 
-    def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        """Grasp-target distances to both target centres, ``[N, T, 2]``."""
-        end_effector = self.end_effector_path(trajectories)
-        targets = as_tensor(contexts).to(end_effector.dtype).reshape(-1, 1, 2, 3)
-        return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
-
-    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
-        joints = as_tensor(trajectories)
-        distances = self.target_distances(joints, contexts)
-        return two_target_metrics(distances[..., 0], distances[..., 1], TARGET_RADIUS, joints)
+    def link_points(self, trajectories: torch.Tensor) -> torch.Tensor:
+        """The moving link points of :func:`~vigor.tasks.panda_kinematics.link_origins`, ``[N, T, L, 3]``."""
+        return link_origins(trajectories)
 
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         return grasp_target(as_tensor(trajectories))

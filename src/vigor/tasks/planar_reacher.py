@@ -14,10 +14,8 @@ from vigor.promp import ProMP, linspace_centres
 from vigor.tasks.base import (
     ArrayLike,
     ExpertDemonstrations,
-    Task,
+    TwoTargetReacher,
     as_tensor,
-    squared_differences,
-    two_target_metrics,
 )
 
 NUM_LINKS = 5
@@ -64,7 +62,7 @@ def _end_effector_xy(joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cos(absolute).sum(0), torch.sin(absolute).sum(0)
 
 
-class PlanarReacher(Task):
+class PlanarReacher(TwoTargetReacher):
     """The 5-link Planar Reacher. Descriptor variants:
 
     * ``geometric`` (4 per step): distance of the end effector to each target centre, the squared joint
@@ -88,26 +86,6 @@ class PlanarReacher(Task):
     def sample_contexts(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return TARGET_MEANS + TARGET_STD * rng.standard_normal((n, 4))
 
-    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        angles = as_tensor(trajectories)
-        contexts = as_tensor(contexts).to(angles.dtype)
-        if self.descriptor == "angles":
-            return torch.cat((angles, contexts[:, None, :].expand(-1, angles.shape[1], -1)), dim=-1)
-        if self.descriptor == "geometric":
-            return self._geometric(angles.permute(2, 0, 1).contiguous(), contexts)
-        velocity, acceleration = squared_differences(angles)
-        links = forward_kinematics(angles)[:, :, 1:]  # [N, T, 5, 2]
-        targets = contexts.reshape(-1, 1, 1, 2, 2)  # [N, 1, 1, target, xy]
-        distances = torch.linalg.vector_norm(links[:, :, :, None, :] - targets, dim=-1)  # [N, T, 5, 2]
-        return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
-
-    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        weights = as_tensor(weights)
-        if self.descriptor != "geometric":
-            return super().rollout(weights, contexts)
-        # the hot path of the policy update: no [N, T, 5] trajectory is materialised
-        return self._geometric(self.promp.rollout_dof_major(weights), as_tensor(contexts).to(weights.dtype))
-
     @staticmethod
     def _geometric(joints: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
         """The 4 geometric features, written out op by op: this runs on every policy sample (30,720 per
@@ -128,16 +106,9 @@ class PlanarReacher(Task):
         out[:, 2:, 3] = second.square().sum(0)
         return out
 
-    def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        """End-effector distances to both target centres, ``[N, T, 2]``."""
-        end_effector = self.end_effector_path(trajectories)
-        targets = as_tensor(contexts).reshape(-1, 1, 2, 2)
-        return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
-
-    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
-        angles = as_tensor(trajectories)
-        distances = self.target_distances(angles, contexts)
-        return two_target_metrics(distances[..., 0], distances[..., 1], TARGET_RADIUS, angles)
+    def link_points(self, trajectories: torch.Tensor) -> torch.Tensor:
+        """The 5 link ends, ``[N, T, 5, 2]``."""
+        return forward_kinematics(trajectories)[:, :, 1:]
 
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         x, y = _end_effector_xy(as_tensor(trajectories).permute(2, 0, 1).contiguous())
