@@ -126,16 +126,7 @@ def _import_planar(directory: Path, task: Task, source: str) -> DemoDataset:
         trajectories = read_array(folder / "samples.npz", ["C_demo", "N", steps, dof])
         contexts = _read_contexts(folder / "contexts.npy", context_dim, len(trajectories))
         weights = task.promp.fit(trajectories, ridge=1e-6)
-    ids = np.arange(len(trajectories), dtype=np.int64)
-    return DemoDataset(
-        task=task.name,
-        contexts=contexts,
-        demo_context_ids=ids,
-        trajectories=trajectories,
-        weights=weights,
-        descriptors=compute_descriptors(task, trajectories, contexts[ids]),
-        source=f"original VIGOR data ({folder.name}) from {directory.resolve()}",
-    )
+    return _dataset(task, contexts, trajectories, weights, folder, directory)
 
 
 # -------------------------------------------------------------------------------------- panda reacher
@@ -188,16 +179,7 @@ def _import_panda(directory: Path, task: Task, source: str) -> DemoDataset:
         geometric_file,
         "geometric descriptors of the rollouts in the first contexts",
     )
-    ids = np.arange(C, dtype=np.int64)
-    return DemoDataset(
-        task=task.name,
-        contexts=contexts,
-        demo_context_ids=ids,
-        trajectories=trajectories,
-        weights=weights,
-        descriptors=compute_descriptors(task, trajectories, contexts[ids]),
-        source=f"original VIGOR data ({folder.name}) from {directory.resolve()}",
-    )
+    return _dataset(task, contexts, trajectories, weights, folder, directory)
 
 
 def _check_derived(computed: np.ndarray, stored: np.ndarray, file: Path, what: str) -> None:
@@ -214,6 +196,28 @@ IMPORTERS: dict[str, OriginalImporter] = {
     "planar-reacher": OriginalImporter(sources=("promp", "raw"), load=_import_planar),
     "panda-reacher": OriginalImporter(sources=("promp",), load=_import_panda),
 }
+
+
+def _dataset(
+    task: Task,
+    contexts: np.ndarray,
+    trajectories: np.ndarray,
+    weights: np.ndarray,
+    folder: Path,
+    directory: Path,
+) -> DemoDataset:
+    """The imported dataset: the first ``len(trajectories)`` contexts have the demonstrations (the
+    original convention), descriptors always computed by ``task``."""
+    ids = np.arange(len(trajectories), dtype=np.int64)
+    return DemoDataset(
+        task=task.name,
+        contexts=contexts,
+        demo_context_ids=ids,
+        trajectories=trajectories,
+        weights=weights,
+        descriptors=compute_descriptors(task, trajectories, contexts[ids]),
+        source=f"original VIGOR data ({folder.name}) from {directory.resolve()}",
+    )
 
 
 # --------------------------------------------------------------------------------------------- helpers
