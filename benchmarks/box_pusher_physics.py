@@ -88,14 +88,16 @@ def timing_paths(episodes: int, seed: int = 0) -> np.ndarray:
 
 
 def throughput(
-    settings: PushSettings, paths: np.ndarray, nthread: int, repeats: int, backend="batch"
+    settings: PushSettings, paths: np.ndarray, nthread: int, repeats: int, backend="batch",
+    mode: str = "stage",
 ) -> float:
     """Episodes per second, best of ``repeats``."""
-    simulate(paths[:2], settings, nthread=nthread, backend=backend)  # compile and cache outside the timing
+    # compile and cache outside the timing
+    simulate(paths[:2], settings, nthread=nthread, backend=backend, mode=mode)
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()
-        simulate(paths, settings, nthread=nthread, backend=backend)
+        simulate(paths, settings, nthread=nthread, backend=backend, mode=mode)
         best = min(best, time.perf_counter() - start)
     return len(paths) / best
 
@@ -170,6 +172,15 @@ def main() -> None:
         for backend in BACKENDS:
             rates = [throughput(chosen.settings, paths, n, args.repeats, backend) for n in (1, 2)]
             print(f"  {backend:8s} 1 thread {rates[0]:6.1f}   2 threads {rates[1]:6.1f}", flush=True)
+
+    # the arm (``mode="panda"``: the Panda MJCF, IK every few steps) at the default settings
+    panda = PushSettings()
+    rates = [throughput(panda, paths, n, args.repeats, mode="panda") for n in (1, 2)]
+    print(f"\npanda mode at the default settings, episodes/s: 1 thread {rates[0]:6.1f}   "
+          f"2 threads {rates[1]:6.1f}")
+    stage = [throughput(panda, paths, n, args.repeats) for n in (1, 2)]
+    print(f"stage mode at the default settings, episodes/s: 1 thread {stage[0]:6.1f}   "
+          f"2 threads {stage[1]:6.1f}")
 
 
 if __name__ == "__main__":

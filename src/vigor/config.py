@@ -68,8 +68,11 @@ class DiscriminatorConfig:
     #: samples per chunk when the ensemble scores policy samples (speed only, results unchanged)
     chunk_size: int = 512
     #: precision of the reward pass over all policy samples: ``auto`` (bfloat16 on CPUs with AMX, else
-    #: float32), ``float32`` or ``bfloat16``; training is always float32
+    #: float32), ``float32`` or ``bfloat16``
     reward_precision: str = "auto"
+    #: precision of the training passes, same choices: ``bfloat16`` is mixed precision (float32 weights,
+    #: Adam and loss; bfloat16 convolutions via autocast), worth it for the large Box Pusher networks
+    training_precision: str = "float32"
 
 
 @dataclass

@@ -50,8 +50,10 @@ from vigor.discriminator.training import (
     _generator,
     default_device,
     resolve_reward_precision,
+    training_autocast,
 )
 from vigor.errors import UserError
+from vigor.runtime import flush_denormals
 
 #: Maximum validation samples per block of the all-pairs validation loss (memory only).
 _PAIR_BLOCK = 2048
@@ -168,9 +170,11 @@ class RankingRewardEnsemble:
         self.num_members = self.network.num_members
         self.shuffle_generators = [_generator(seed, 1, e) for e in range(E)]
         self.dropout_masks = DropoutMasks(_derived_seed(seed, 2), self.device)
+        self._autocast = training_autocast(config, self.device)
         self._bf16_copy: torch.nn.Module | None = None
 
     # ------------------------------------------------------------------------------------------ training
+    @flush_denormals()  # subnormal gradients late in training cost 3-4x (see vigor.runtime)
     def fit(self, descriptors: torch.Tensor, levels: torch.Tensor) -> dict[str, object]:
         """Train every member from its current weights on ranked samples.
 
@@ -287,7 +291,9 @@ class RankingRewardEnsemble:
             xb = _gather_members(x, index)
             lb = torch.gather(levels, 1, index)
             saved = [b.clone() for b in buffers]  # BN statistics of stopped members must not move
-            returns = self.network.trajectory_logits(xb, self.dropout_masks)
+            with self._autocast:
+                returns = self.network.trajectory_logits(xb, self.dropout_masks)
+            returns = returns.float()
             loss = ranking_loss(returns, lb)
             opt.zero_grad()
             torch.where(active, loss, 0.0).sum().backward()

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from vigor.config import DiscriminatorConfig
 from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
 from vigor.errors import UserError
+from vigor.runtime import flush_denormals
 
 LOSSES = ("stepwise", "trajectory")
 ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8  #: torch.optim.Adam defaults, as in the original
@@ -181,19 +182,28 @@ def _generator(seed: int, *stream: int) -> torch.Generator:
     return torch.Generator().manual_seed(_derived_seed(seed, *stream))
 
 
-def resolve_reward_precision(precision: str, device: torch.device) -> torch.dtype:
+def resolve_reward_precision(
+    precision: str, device: torch.device, option: str = "reward_precision"
+) -> torch.dtype:
     """``float32``, ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX),
-    where it makes the reward pass about 3x faster; float32 elsewhere (emulated bfloat16 is slow)."""
+    where it makes the reward pass about 3x faster; float32 elsewhere (emulated bfloat16 is slow).
+    ``option`` names the setting in the error message."""
     if precision == "float32":
         return torch.float32
     if precision == "bfloat16":
         return torch.bfloat16
     if precision != "auto":
-        raise UserError(
-            f"--set discriminator.reward_precision={precision!r}: choose auto, float32 or bfloat16"
-        )
+        raise UserError(f"--set discriminator.{option}={precision!r}: choose auto, float32 or bfloat16")
     native = device.type == "cpu" and getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
     return torch.bfloat16 if native else torch.float32
+
+
+def training_autocast(config: DiscriminatorConfig, device: torch.device) -> torch.autocast:
+    """The autocast context of the training forward passes: bfloat16 mixed precision where
+    ``config.training_precision`` resolves to it (weights, gradients, Adam and the loss stay float32),
+    a no-op otherwise. Measured 2.7x faster per Box Pusher training step (BENCHMARKS.md)."""
+    dtype = resolve_reward_precision(config.training_precision, device, "training_precision")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
 
 
 class DiscriminatorEnsemble:
@@ -235,11 +245,13 @@ class DiscriminatorEnsemble:
         self.shuffle_generators = [_generator(seed, 1, e) for e in range(E)]
         self.dropout_masks = DropoutMasks(_derived_seed(seed, 2), self.device)
         self.num_fits = 0
+        self._autocast = training_autocast(config, self.device)
         self._bf16_copy: tuple[int, torch.nn.Module] | None = None
         #: ``[E]`` per-member values of the last :meth:`fit` (the returned metrics are their means)
         self.member_metrics: dict[str, torch.Tensor] = {}
 
     # ------------------------------------------------------------------------------------------ training
+    @flush_denormals()  # subnormal gradients late in training cost 3-4x (see vigor.runtime)
     def fit(self, expert: torch.Tensor, learner: torch.Tensor) -> dict[str, float]:
         """One VIGOR iteration of discriminator training (every member continues from its current state).
 
@@ -375,7 +387,9 @@ class DiscriminatorEnsemble:
             xb = _gather_members(x, index)
             yb, wb = labels[index], weights[index]
             saved = [b.clone() for b in buffers]  # BN running stats of stopped members must not move
-            logits = self.network(xb, self.dropout_masks)
+            with self._autocast:
+                logits = self.network(xb, self.dropout_masks)
+            logits = logits.float()
             loss = self._loss(logits, yb, wb)
             self.optimizer.zero_grad()
             # members are independent, so the gradient of the sum is each member's own gradient; where()
@@ -404,7 +418,8 @@ class DiscriminatorEnsemble:
             xb = x[:, start:start + size]
             yb = labels[start:start + size].expand(E, -1)
             wb = weights[start:start + size].expand(E, -1)
-            logits = self.network(xb)
+            with self._autocast:
+                logits = self.network(xb).float()
             total_loss += self._loss(logits, yb, wb) * xb.shape[1]
             correct += ((logits.sum(-1) > 0) == (yb > 0.5)).sum(dim=1)
         return total_loss / n, correct / n

@@ -63,6 +63,7 @@ from vigor.methods.common import (
 )
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
+from vigor.runtime import flush_denormals
 from vigor.tasks.base import Task
 
 #: Metrics rows per run (at most ``MAX_LOG_EPOCHS`` epochs per block).
@@ -331,21 +332,15 @@ class TrajectoryBCTrainer:
         update = self.optimizer.step
         ran = 0
         # Adam's moments of near-zero gradients become subnormal floats late in training, which made the
-        # steps up to 3x slower; flush them to zero while training (the setting is per thread; it is
-        # switched off again afterwards, torch's default).
-        flushing = torch.set_flush_denormal(True)
-        try:
-            with torch.no_grad():
-                for i, (x, y) in enumerate(batches, start=1):
-                    step(x, y, weight)
-                    update()
-                    if i % S == 0:
-                        ran += 1
-                        if patience and self._stop_early():
-                            break
-        finally:
-            if flushing:
-                torch.set_flush_denormal(False)
+        # steps up to 3x slower
+        with flush_denormals(), torch.no_grad():
+            for i, (x, y) in enumerate(batches, start=1):
+                step(x, y, weight)
+                update()
+                if i % S == 0:
+                    ran += 1
+                    if patience and self._stop_early():
+                        break
         self.epoch += ran
         return ran
 
