@@ -23,9 +23,11 @@ discriminator:
   loss: stepwise
   learning_rate: 3.0e-4
   batch_size: 64
-  max_epochs: 50
-  patience: 10
-  warmup: 10
+  # warm-started on 18 experts + 24 fresh negatives a step: 20 epochs (about 13 run) learn per iteration
+  # what 50 did at twice the cost (BENCHMARKS.md); there is no original Box Pusher code to follow
+  max_epochs: 20
+  patience: 5
+  warmup: 4
   validation_split: 0.1
   training_precision: auto  # bfloat16 mixed precision on AMX CPUs: 2.7x faster steps (BENCHMARKS.md)
 evaluation:
