@@ -97,12 +97,13 @@ def test_contexts_in_range_and_balanced() -> None:
 
 def test_shipped_dataset_succeeds() -> None:
     dataset = load_dataset(packaged_dataset_path(), TASK)
-    assert len(dataset.contexts) == 100 and dataset.trajectories.shape == (12, 3, 50, 2)
+    assert len(dataset.contexts) == 36 and dataset.trajectories.shape == (36, 3, 50, 2)
     np.testing.assert_allclose(TASK.trajectories(dataset.weights).numpy(), dataset.trajectories)
     result = evaluate_expert(TASK, dataset.trajectories, dataset.demo_contexts)  # re-simulated
     assert result["success_rate"] == 1.0 and result["distinct_solutions"] >= 2
-    builtin = builtin_dataset(TASK)  # the first balanced block of 6
-    assert builtin.trajectories.shape[0] == 6 and len(builtin.contexts) == 100
+    builtin = builtin_dataset(TASK)  # the first balanced block of 6; the other 30 are test contexts
+    assert builtin.trajectories.shape[0] == 6 and len(builtin.contexts) == 36
+    np.testing.assert_array_equal(builtin.contexts, dataset.contexts)
 
 
 def test_panda_tracks_a_straight_path_in_free_space() -> None:

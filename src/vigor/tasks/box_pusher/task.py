@@ -20,7 +20,10 @@ unchanged, so the servo pushes the box away as a compliant robot commanded into 
 ``dtheta = ROTATION_SLOPE * dy + r`` (slope 8 rad/m) with the *residual* ``r ~ U(-0.15, 0.15)``: pushing
 a box sideways turns it (a straight push 1.5 cm off centre moves it 1.1 cm sideways and turns it by
 0.2 rad over 16 cm), so rotation and sideways shift are correlated, with an independent spread;
-``|dtheta| <= 0.55`` rad. The ranges are what the synthetic expert reaches in one smooth push.
+``|dtheta| <= 0.55`` rad. The ranges bound what the synthetic expert reaches in one smooth push; it
+does not reach every draw (large sideways shifts with large rotations fail its search), so only contexts
+with demonstrations are known to be solvable, and the packaged dataset has demonstrations for all its
+contexts (the ones ``builtin`` hides become the test contexts).
 Context ``i`` of every draw has its residual in third ``i % 3`` of the range (below / about / above
 the rotation the shift predicts) and
 ``dy`` of sign ``(-1)^(i // 3)``, so every block of 6 consecutive contexts covers each stratum of the
@@ -107,7 +110,7 @@ def box_pusher_promp() -> ProMP:
 
 
 def packaged_dataset_path() -> Path:
-    """The shipped expert dataset (100 contexts, the first 12 with 3 demonstrations each)."""
+    """The shipped expert dataset (36 contexts, all with 3 demonstrations each)."""
     return Path(str(resources.files("vigor") / "assets" / PACKAGED_DATASET))
 
 
@@ -158,13 +161,16 @@ class BoxPusher(Task):
     #: left, 3 cm right of it) end up 1.4-3.7 cm apart after their searches, so 3 cm or the suggested
     #: 5 cm would call most of them one solution.
     versatility_threshold = 0.015
-    #: The packaged dataset: 100 contexts, the first 12 with 3 demonstrations each (paper Table 1), two
-    #: balanced blocks of 6 (24 demonstration contexts: ``vigor demos generate box-pusher --demo-contexts
-    #: 24``, about 4 core-minutes per block of 6).
-    builtin_layout = (100, 12, 3)
+    #: The packaged dataset: 36 contexts, all with 3 demonstrations (paper Table 1), six balanced blocks
+    #: of 6 (``vigor demos generate box-pusher``, about 1 core-minute per block). Every context has
+    #: demonstrations because that is what proves it reachable by one smooth push: the expert search
+    #: rejects some fresh draws of ``sample_contexts`` (large sideways offsets with large rotations), so
+    #: a context without demonstrations is not known to be solvable, and test contexts must be.
+    builtin_layout = (36, 36, 3)
     #: How many of the packaged demonstration contexts ``builtin`` exposes: the first 6, one balanced
-    #: block (module docstring); the others become contexts without demonstrations. For more training
-    #: contexts pass the file itself: ``--demos <packaged_dataset_path()>``.
+    #: block (module docstring); the other 30 become test contexts, their demonstrations hidden. For 24
+    #: training contexts (the paper's Figure 9) pass the file itself: ``--demos <packaged_dataset_path()>
+    #: --set data.num_train_contexts=24``.
     builtin_demo_contexts = 6
     packaged_dataset = PACKAGED_DATASET
 
