@@ -114,16 +114,17 @@ def test_learned_reward_ranks_heldout_noise_levels() -> None:
     """Train on the noise-ranked samples of the built-in planar demonstrations, then score fresh samples
     of every level: the predicted return must fall with the noise (the whole point of D-REX).
 
-    One EM component (Table 3's Panda value): the built-in demonstrations come in tight clusters of 1-3
-    nearly identical demonstrations, so the paper's 3-component fit leaves noise around them that hardly
-    changes anything (even the exact weight-space density ranks single samples at Spearman -0.3 only).
-    Single samples of neighbouring levels overlap, so the per-sample bar is relative to that oracle.
+    One EM component and noise multipliers from 1 to 10 (Table 3's Panda values; 5 levels): the built-in
+    demonstrations come in tight clusters of 1-3 nearly identical demonstrations, so the paper's planar
+    3-component fit leaves noise around them that hardly changes anything (even the exact weight-space
+    density ranks single samples at Spearman -0.3 only), and with multipliers up to 5 single samples of
+    neighbouring levels overlap so much that the density oracle itself reaches only -0.83.
     """
     config = resolve_config("planar-reacher", "drex")
     task = get_task("planar-reacher")
     data = split_data(config, task, load_demos("builtin", task), "builtin")
     em = fit_em_mixtures(data.expert_weights, num_components=1, seed=0)
-    multipliers = noise_multipliers(config.drex)
+    multipliers = noise_multipliers(dataclasses.replace(config.drex, max_noise_multiplier=10.0))
     generator = torch.Generator().manual_seed(0)
     # fewer samples, a smaller ensemble and a faster learning rate than the paper, to stay fast
     descriptors, levels = ranked_descriptors(
@@ -148,6 +149,7 @@ def test_learned_reward_ranks_heldout_noise_levels() -> None:
     spearman = scipy.stats.spearmanr(returns.numpy(), heldout_levels.numpy()).statistic
     oracle = scipy.stats.spearmanr(_oracle_log_density(em, samples).flatten(), heldout_levels).statistic
     assert oracle < -0.8
+    assert spearman < -0.8, (spearman, oracle, result)  # measured -0.845 (the density oracle: -0.897)
     assert spearman < 0.85 * oracle, (spearman, oracle, result)
     # the levels themselves: in every context the mean held-out return falls with the noise level
     level_means = returns.view(L, Ct, n).mean(-1)  # [L, Ct]
