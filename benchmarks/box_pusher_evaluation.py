@@ -1,0 +1,59 @@
+"""Time the evaluation of all test policies of a Box Pusher run (every sample simulated).
+
+    vigor train box-pusher --out runs/box
+    python benchmarks/box_pusher_evaluation.py runs/box
+
+Evaluates the run's final test policies (6 contexts x 5 components x 5 samples = 150 simulated episodes,
+the metrics and the paths) as the run's evaluation does, a few times; prints each time and the median.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+from vigor.demos import load_demos  # noqa: E402
+from vigor.evaluation import evaluate_policies, split_summary  # noqa: E402
+from vigor.methods.common import split_data  # noqa: E402
+from vigor.methods.vigor import final_policies  # noqa: E402
+from vigor.policy.gmm import GaussianMixtures  # noqa: E402
+from vigor.runs import RunDirectory  # noqa: E402
+from vigor.runtime import configure_threads  # noqa: E402
+from vigor.tasks import get_task  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", help="a box-pusher run directory")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    configure_threads()
+    run = RunDirectory(args.run)
+    config = run.read_config()
+    task = get_task(config.task, config.descriptor)
+    data = split_data(config, task, load_demos(config.data.demos, task), config.data.demos)
+    policies = final_policies(run)
+    Ct = len(data.train_contexts)
+    test = GaussianMixtures(policies.means[Ct:], policies.chols[Ct:])
+    samples = config.evaluation.samples_per_component
+    times = []
+    for repeat in range(args.repeats):
+        start = time.perf_counter()
+        generator = torch.Generator().manual_seed(repeat)
+        evaluation = evaluate_policies(task, test, data.test_contexts, samples, generator)
+        summary = split_summary(task, evaluation)
+        times.append(time.perf_counter() - start)
+    C, K = test.means.shape[:2]
+    print(f"{C} contexts x {K} components x {samples} samples: "
+          f"{', '.join(f'{t:.2f}' for t in times)} s; median {statistics.median(times):.2f} s "
+          f"(test success_rate {summary['success_rate']:.2f})")
+
+
+if __name__ == "__main__":
+    main()
