@@ -1,6 +1,6 @@
 # VIGOR on the Box Pusher: the paper's settings (Table 1, Table 2); see vigor.tasks.box_pusher.task.
-# train success converges (1.00) by iteration 100-110; later iterations only sharpen the discriminators
-# on the 6 training contexts, and test success drifts down (BENCHMARKS.md: seed 0 0.77 at 100, 0.53 at 200)
+# train success converges (1.00) by iteration 100-110; later iterations do not pay on the test contexts
+# (BENCHMARKS.md, two seeds: mean test success 0.83 at iteration 100, 0.75 at 199)
 iterations: 100
 descriptor: geometric
 data:
