@@ -49,7 +49,7 @@ from vigor.discriminator.training import (
     _gather_members,
     _generator,
     default_device,
-    resolve_reward_precision,
+    resolve_precision,
     training_autocast,
 )
 from vigor.errors import UserError
@@ -341,7 +341,7 @@ class RankingRewardEnsemble:
         return network.mean_trajectory_logits(x.to(dtype), self.config.chunk_size).to(out_device)
 
     def _inference_network(self) -> torch.nn.Module:
-        if resolve_reward_precision(self.config.reward_precision, self.device) == torch.float32:
+        if resolve_precision(self.config.reward_precision, self.device) == torch.float32:
             self.network.eval()
             return self.network
         if self._bf16_copy is None:

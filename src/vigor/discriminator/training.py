@@ -182,12 +182,13 @@ def _generator(seed: int, *stream: int) -> torch.Generator:
     return torch.Generator().manual_seed(_derived_seed(seed, *stream))
 
 
-def resolve_reward_precision(
+def resolve_precision(
     precision: str, device: torch.device, option: str = "reward_precision"
 ) -> torch.dtype:
-    """``float32``, ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX),
-    where it makes the reward pass about 3x faster; float32 elsewhere (emulated bfloat16 is slow).
-    ``option`` names the setting in the error message."""
+    """The dtype of a precision setting (``reward_precision``, ``training_precision``): ``float32``,
+    ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX), where it makes
+    the reward pass about 3x faster; float32 elsewhere (emulated bfloat16 is slow). ``option`` names the
+    setting in the error message."""
     if precision == "float32":
         return torch.float32
     if precision == "bfloat16":
@@ -202,7 +203,7 @@ def training_autocast(config: DiscriminatorConfig, device: torch.device) -> torc
     """The autocast context of the training forward passes: bfloat16 mixed precision where
     ``config.training_precision`` resolves to it (weights, gradients, Adam and the loss stay float32),
     a no-op otherwise. Measured 2.7x faster per Box Pusher training step (BENCHMARKS.md)."""
-    dtype = resolve_reward_precision(config.training_precision, device, "training_precision")
+    dtype = resolve_precision(config.training_precision, device, "training_precision")
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
 
 
@@ -469,7 +470,7 @@ class DiscriminatorEnsemble:
     def _inference_network(self) -> torch.nn.Module:
         """The network in eval mode, in the reward precision: a bfloat16 copy (cached until the next fit)
         where ``reward_precision`` asks for it, else the float32 network itself."""
-        if resolve_reward_precision(self.config.reward_precision, self.device) == torch.float32:
+        if resolve_precision(self.config.reward_precision, self.device) == torch.float32:
             self.network.eval()
             return self.network
         if self._bf16_copy is None or self._bf16_copy[0] != self.num_fits:
