@@ -173,14 +173,11 @@ def main() -> None:
             rates = [throughput(chosen.settings, paths, n, args.repeats, backend) for n in (1, 2)]
             print(f"  {backend:8s} 1 thread {rates[0]:6.1f}   2 threads {rates[1]:6.1f}", flush=True)
 
-    # the arm (``mode="panda"``: the Panda MJCF, IK every few steps) at the default settings
-    panda = PushSettings()
-    rates = [throughput(panda, paths, n, args.repeats, mode="panda") for n in (1, 2)]
+    # the arm (``mode="panda"``: the Panda MJCF, IK every few steps) at the default settings; the stage at
+    # the same settings is the ``batch`` line above when the chosen setting is the default
+    rates = [throughput(PushSettings(), paths, n, args.repeats, mode="panda") for n in (1, 2)]
     print(f"\npanda mode at the default settings, episodes/s: 1 thread {rates[0]:6.1f}   "
           f"2 threads {rates[1]:6.1f}")
-    stage = [throughput(panda, paths, n, args.repeats) for n in (1, 2)]
-    print(f"stage mode at the default settings, episodes/s: 1 thread {stage[0]:6.1f}   "
-          f"2 threads {stage[1]:6.1f}")
 
 
 if __name__ == "__main__":

@@ -44,8 +44,8 @@ def flush_denormals() -> Iterator[None]:
     """Flush subnormal floats to zero while the block runs (on this thread; torch's default afterwards).
 
     Late in training the gradients and Adam moments of a well-separating network underflow into subnormal
-    floats, which the CPU handles in microcode at a hundred times the cost of a normal operation: a Box
-    Pusher discriminator fit took 39 s instead of 11 s (BENCHMARKS.md). Flushing changes values only
+    floats, which the CPU handles in slow microcode: a Box Pusher discriminator fit took 39 s instead of
+    11 s (BENCHMARKS.md). Flushing changes values only
     below 1.2e-38, i.e. nothing a float32 result could show. The flag is per thread, so it is set around
     the training loops only (never around the MuJoCo rollouts of other threads).
     """
