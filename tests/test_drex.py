@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import math
 
@@ -26,6 +27,7 @@ from vigor.discriminator.ranking import (
     ranking_quality,
 )
 from vigor.errors import UserError
+from vigor.methods import drex
 from vigor.methods.common import split_data
 from vigor.methods.drex import (
     fit_em_mixtures,
@@ -158,6 +160,44 @@ def test_learned_reward_ranks_heldout_noise_levels() -> None:
     assert result["validation_spearman"] > 0.6
 
 
+def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint() -> None:
+    """A fit interrupted after any epoch and resumed from the state its checkpoint received ends with the
+    same networks, generators and results as the uninterrupted fit (reward learning takes hours at the
+    paper's Panda and Box Pusher sizes)."""
+    config = dataclasses.replace(
+        DiscriminatorConfig(), num_discriminators=2, channels=8, batch_norm=True, dropout=0.2,
+        learning_rate=1e-2, batch_size=16, max_epochs=12, warmup=1, patience=2, validation_split=0.2,
+    )  # fmt: skip
+    g = torch.Generator().manual_seed(3)
+    levels = torch.arange(4).repeat_interleave(20)
+    descriptors = torch.randn(80, 30, 4, generator=g) + 0.3 * levels.view(-1, 1, 1)
+    full = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
+    saved: list[dict] = []
+    expected = full.fit(descriptors, levels, checkpoint=saved.append, checkpoint_every_s=0.0)
+    assert [state["progress"]["epoch"] for state in saved] == list(range(1, len(saved) + 1))
+    epochs = expected["members"]["epochs"]
+    assert max(epochs) < 11 and min(epochs) < max(epochs)  # both stopped early, at different epochs
+    for cut in (1, 4, len(saved) - 1):  # during the warmup, after it, and with a member already stopped
+        state = torch.load(_roundtrip(saved[cut - 1]), weights_only=False)
+        resumed = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
+        assert resumed.fit(descriptors, levels, resume=state) == expected
+        for key, value in full.state_dict()["network"].items():
+            torch.testing.assert_close(resumed.state_dict()["network"][key], value, rtol=0, atol=0)
+        for mine, theirs in zip(resumed.shuffle_generators, full.shuffle_generators, strict=True):
+            assert torch.equal(mine.get_state(), theirs.get_state())
+    with pytest.raises(UserError, match="80 ranked samples, this run has 40"):
+        fresh = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
+        fresh.fit(descriptors[:40], levels[:40], resume=state)
+
+
+def _roundtrip(state: dict) -> io.BytesIO:
+    """``state`` through ``torch.save``, as a run directory's checkpoint stores it."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return buffer
+
+
 # ------------------------------------------------------------------------------------ run directory
 TINY = [
     "data.num_train_contexts=3", "data.num_test_contexts=2", "policy.num_components=2",
@@ -183,7 +223,7 @@ def _summary(path) -> dict:
     return summary
 
 
-def test_cli_run_directory_and_resume_after_interruption(tmp_path) -> None:
+def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) -> None:
     args = ["train", "planar-reacher", "--method", "drex", "--iterations", "3", "--seed", "4", *_set(TINY)]
     result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "full")])
     assert result.exit_code == 0, result.output
@@ -233,6 +273,26 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path) -> None:
     assert resumed.exit_code == 0, resumed.output
     assert _rows(run.path / "metrics.csv") == rows
     assert _summary(run.path / "summary.json") == _summary(full / "summary.json")
+
+    # interrupted inside reward learning (an in-fit checkpoint after every epoch), then resumed
+    monkeypatch.setattr(drex, "REWARD_CHECKPOINT_EVERY_S", 0.0)
+    cut = RunDirectory(tmp_path / "cut_in_fit")
+    cut.write_config(config)
+    save = cut.save_checkpoint
+
+    def save_then_interrupt(state: dict) -> None:
+        save(state)
+        if state.get("reward_fit", {}).get("progress", {}).get("epoch") == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cut, "save_checkpoint", save_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train_drex(config, task, data, cut)
+    assert "reward_fit" in cut.load_checkpoint() and not (cut.path / "metrics.csv").exists()
+    resumed = CliRunner().invoke(app, [*resume[:-1], str(cut.path)])
+    assert resumed.exit_code == 0, resumed.output
+    assert _rows(cut.path / "metrics.csv") == rows
+    assert _summary(cut.path / "summary.json") == _summary(full / "summary.json")
     evaluated = CliRunner().invoke(app, ["evaluate", str(full)])
     assert evaluated.exit_code == 0, evaluated.output
 

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
+from collections.abc import Callable
 from copy import deepcopy
 
 import numpy as np
@@ -135,6 +137,57 @@ def ranking_quality(
 
 
 # ------------------------------------------------------------------------------------------- ensemble
+@dataclasses.dataclass
+class _FitProgress:
+    """Where a :meth:`RankingRewardEnsemble.fit` stands between two epochs (tensors: ``[E]`` per member)."""
+
+    epoch: int  #: the next epoch to run
+    warmup: int  #: epochs still to run before validation counts (negative: counting)
+    active: torch.Tensor  #: members still training
+    has_best: torch.Tensor  #: members with a best validation snapshot
+    best_loss: torch.Tensor
+    best_epoch: torch.Tensor
+    patience: torch.Tensor  #: epochs left without improvement
+    epochs: torch.Tensor  #: recorded epochs
+    last_loss: torch.Tensor  #: training loss of the last recorded epoch
+    best_params: torch.Tensor  #: ``[P_total]`` the best snapshot of ``MaskedAdam.flat``
+    best_buffers: list[torch.Tensor]  #: the best snapshot of the BN statistics
+
+    @classmethod
+    def start(
+        cls, E: int, cfg: DiscriminatorConfig, flat: torch.Tensor, buffers: list[torch.Tensor], device
+    ) -> _FitProgress:
+        def full(value, dtype=torch.float32) -> torch.Tensor:
+            return torch.full((E,), value, dtype=dtype, device=device)
+
+        return cls(
+            epoch=0,
+            warmup=cfg.warmup,
+            active=full(True, torch.bool),
+            has_best=full(False, torch.bool),
+            best_loss=full(math.inf),
+            best_epoch=full(-1, torch.int64),
+            patience=full(cfg.patience, torch.int64),
+            epochs=full(0, torch.int64),
+            last_loss=full(math.nan),
+            best_params=flat.clone(),
+            best_buffers=[b.clone() for b in buffers],
+        )
+
+    def state_dict(self) -> dict:
+        """Copies (the fit goes on changing its tensors in place) on the CPU."""
+        state = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        state["best_buffers"] = [b.detach().cpu().clone() for b in self.best_buffers]
+        copies = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
+        return {"progress": copies}
+
+    @classmethod
+    def from_state_dict(cls, state: dict, device) -> _FitProgress:
+        saved = dict(state["progress"])
+        saved["best_buffers"] = [b.to(device) for b in saved["best_buffers"]]
+        return cls(**{k: v.to(device) if torch.is_tensor(v) else v for k, v in saved.items()})
+
+
 class RankingRewardEnsemble:
     """``E`` D-REX return networks as one batched model, trained once on noise-ranked samples.
 
@@ -175,12 +228,27 @@ class RankingRewardEnsemble:
 
     # ------------------------------------------------------------------------------------------ training
     @flush_denormals()  # subnormal gradients late in training cost 3-4x (see vigor.runtime)
-    def fit(self, descriptors: torch.Tensor, levels: torch.Tensor) -> dict[str, object]:
+    def fit(
+        self,
+        descriptors: torch.Tensor,
+        levels: torch.Tensor,
+        checkpoint: Callable[[dict], None] | None = None,
+        checkpoint_every_s: float = 300.0,
+        resume: dict | None = None,
+    ) -> dict[str, object]:
         """Train every member from its current weights on ranked samples.
+
+        A fit of the paper's sizes runs for hours on a CPU (BENCHMARKS.md), so it can be interrupted and
+        resumed: after an epoch, once ``checkpoint_every_s`` seconds have passed since the last call,
+        ``checkpoint`` receives the fit's whole state (networks, optimiser, early-stopping bookkeeping,
+        data split, generators); passing that dict back as ``resume`` (same data, same ensemble config)
+        continues after that epoch and ends bit-identically to an uninterrupted fit.
 
         Args:
             descriptors: ``[N, T, F]`` descriptors of the ranked samples.
             levels: ``[N]`` integer noise levels (0 = least noise = ranked highest).
+            checkpoint: called with the resumable state; checkpoint_every_s: seconds between calls.
+            resume: a state ``checkpoint`` received.
 
         Returns:
             Means over the members of ``epochs`` (recorded epochs, a stopping epoch excluded),
@@ -199,54 +267,53 @@ class RankingRewardEnsemble:
         num_train = N - num_val
         if num_train < 2:
             raise ValueError(f"too few ranked samples ({N}) for a training and a validation set")
-        order = self._permutations(N)  # [E, N]: each member its own copy of the data set
+        opt = MaskedAdam(self.network.parameters(), cfg.learning_rate)
+        buffers = list(self.network.buffers())
+        if resume is None:
+            order = self._permutations(N)  # [E, N]: each member its own copy of the data set
+            progress = _FitProgress.start(E, cfg, opt.flat, buffers, dev)
+        else:
+            order, progress = self._resume(resume, opt, N)
         train_index, val_index = order[:, :num_train], order[:, num_train:]
         x_train, l_train = x[train_index], levels[train_index]  # [E, n, T, F], [E, n]
         x_val, l_val = x[val_index], levels[val_index]
-
-        opt = MaskedAdam(self.network.parameters(), cfg.learning_rate)
-        buffers = list(self.network.buffers())
-        best_params, best_buffers = opt.flat.clone(), [b.clone() for b in buffers]
-        active = torch.ones(E, dtype=torch.bool, device=dev)
-        has_best = torch.zeros(E, dtype=torch.bool, device=dev)
-        best_loss = torch.full((E,), math.inf, device=dev)
-        best_epoch = torch.full((E,), -1, dtype=torch.int64, device=dev)
-        patience = torch.full((E,), cfg.patience, dtype=torch.int64, device=dev)
-        epochs = torch.zeros(E, dtype=torch.int64, device=dev)
-        last_loss = torch.full((E,), math.nan, device=dev)
-        warmup = cfg.warmup
+        p = progress
 
         def restore(members: torch.Tensor) -> None:
-            opt.flat.copy_(torch.where(opt.expand(members), best_params, opt.flat))
-            for snapshot, b in zip(best_buffers, buffers, strict=True):
+            opt.flat.copy_(torch.where(opt.expand(members), p.best_params, opt.flat))
+            for snapshot, b in zip(p.best_buffers, buffers, strict=True):
                 b.copy_(torch.where(_bcast(members, b), snapshot, b))
 
-        for epoch in range(cfg.max_epochs):
-            if not bool(active.any()):
-                break
-            train_loss = self._train_epoch(opt, x_train, l_train, active)
-            if warmup >= 0:  # the first warmup + 1 epochs never count (no validation pass needed)
-                warmup -= 1
-                stop = torch.zeros_like(active)
+        last_saved = time.monotonic()
+        while p.epoch < cfg.max_epochs and bool(p.active.any()):
+            train_loss = self._train_epoch(opt, x_train, l_train, p.active)
+            if p.warmup >= 0:  # the first warmup + 1 epochs never count (no validation pass needed)
+                p.warmup -= 1
+                stop = torch.zeros_like(p.active)
             else:
                 val_loss = all_pairs_ranking_loss(self._returns(x_val), l_val)
-                improved = active & (val_loss < best_loss)
-                best_loss = torch.where(improved, val_loss, best_loss)
-                best_epoch = torch.where(improved, epoch, best_epoch)
-                has_best |= improved
+                improved = p.active & (val_loss < p.best_loss)
+                p.best_loss = torch.where(improved, val_loss, p.best_loss)
+                p.best_epoch = torch.where(improved, p.epoch, p.best_epoch)
+                p.has_best |= improved
                 if bool(improved.any()):
-                    best_params.copy_(torch.where(opt.expand(improved), opt.flat, best_params))
-                    for snapshot, b in zip(best_buffers, buffers, strict=True):
+                    p.best_params.copy_(torch.where(opt.expand(improved), opt.flat, p.best_params))
+                    for snapshot, b in zip(p.best_buffers, buffers, strict=True):
                         snapshot.copy_(torch.where(_bcast(improved, b), b, snapshot))
-                patience = torch.where(improved, cfg.patience, patience - active.long())
-                stop = active & ~improved & (patience <= 0)
-            recorded = active & ~stop  # the epoch that triggers a stop is not part of the history
-            epochs += recorded.long()
-            last_loss = torch.where(recorded, train_loss, last_loss)
+                p.patience = torch.where(improved, cfg.patience, p.patience - p.active.long())
+                stop = p.active & ~improved & (p.patience <= 0)
+            recorded = p.active & ~stop  # the epoch that triggers a stop is not part of the history
+            p.epochs += recorded.long()
+            p.last_loss = torch.where(recorded, train_loss, p.last_loss)
             if bool(stop.any()):
                 restore(stop)
-            active &= ~stop
-        restore(active & has_best)  # ran out of epochs: back to the best validation state as well
+            p.active &= ~stop
+            p.epoch += 1
+            if checkpoint is not None and time.monotonic() - last_saved >= checkpoint_every_s:
+                checkpoint({**p.state_dict(), "order": order.cpu(), "optimizer": opt.state_dict(),
+                            "ensemble": self.state_dict(), "num_samples": N})  # fmt: skip
+                last_saved = time.monotonic()
+        restore(p.active & p.has_best)  # ran out of epochs: back to the best validation state as well
 
         self.network.eval()
         self._bf16_copy = None
@@ -254,9 +321,9 @@ class RankingRewardEnsemble:
         val_loss = all_pairs_ranking_loss(returns, l_val)
         quality = [ranking_quality(returns[e].cpu(), l_val[e].cpu()) for e in range(E)]
         members = {
-            "epochs": epochs.tolist(),
-            "best_epoch": best_epoch.tolist(),
-            "loss": last_loss.tolist(),
+            "epochs": p.epochs.tolist(),
+            "best_epoch": p.best_epoch.tolist(),
+            "loss": p.last_loss.tolist(),
             "validation_loss": val_loss.tolist(),
             "validation_spearman": [q["spearman"] for q in quality],
             "validation_pair_accuracy": [q["pair_accuracy"] for q in quality],
@@ -264,6 +331,17 @@ class RankingRewardEnsemble:
         result: dict[str, object] = {key: float(np.mean(values)) for key, values in members.items()}
         result["members"] = members
         return result
+
+    def _resume(self, state: dict, opt: MaskedAdam, num_samples: int) -> tuple[torch.Tensor, _FitProgress]:
+        """Load a fit state of :meth:`fit`'s ``checkpoint`` into the networks, ``opt`` and the generators."""
+        if state.get("num_samples") != num_samples:
+            raise UserError(
+                f"reward-learning checkpoint is for {state.get('num_samples')} ranked samples, "
+                f"this run has {num_samples}"
+            )
+        self.load_state_dict(state["ensemble"])  # copies into the parameters, i.e. into ``opt.flat``
+        opt.load_state_dict(state["optimizer"])
+        return state["order"].to(self.device), _FitProgress.from_state_dict(state, self.device)
 
     def _permutations(self, n: int, active: torch.Tensor | None = None) -> torch.Tensor:
         """``[E, n]`` one permutation per member from its generator (identity, no draw, when stopped)."""

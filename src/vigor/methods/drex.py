@@ -22,8 +22,10 @@ better" (pitfall 19), and the rank target is the level index (the original regre
 ``1/m`` target; only the order matters to the ranking loss).
 
 :func:`train_drex` is the driver, with VIGOR's run-directory contract: the reward is learned first and
-checkpointed (a run interrupted later never learns it again), then every policy iteration writes its
-``metrics.csv`` / ``timings.csv`` rows and a checkpoint, so a resumed run continues bit-identically.
+checkpointed (a run interrupted later never learns it again; one interrupted while learning it goes on from
+its last in-fit checkpoint, at most :data:`REWARD_CHECKPOINT_EVERY_S` old), then every policy iteration
+writes its ``metrics.csv`` / ``timings.csv`` rows and a checkpoint, so a resumed run continues
+bit-identically.
 
 Shapes: ``L`` noise levels, ``Ct`` training contexts, ``n`` samples per level and context, ``C`` contexts
 (train first, then test), ``K`` components, ``S`` samples per component, ``D`` ProMP parameters.
@@ -34,6 +36,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +65,8 @@ from vigor.tasks.base import Task
 EM_REG_COVAR = 1e-6
 #: Stream of the ranked samples' generator (independent of the policy generator, see :func:`train_drex`).
 _RANKED_SAMPLES_STREAM = 0xD3E7
+#: Seconds between two checkpoints inside reward learning (hours for the paper's Panda and Box Pusher sizes).
+REWARD_CHECKPOINT_EVERY_S = 300.0
 NO_WEIGHTS = "EM+D-REX fits its EM mixtures to the demonstrations' ProMP weights, and this dataset has none"
 
 
@@ -143,9 +148,18 @@ def ranked_descriptors(
 
 
 def learn_reward(
-    config: Config, task: Task, data: ExperimentData, reward: RankingRewardEnsemble
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    reward: RankingRewardEnsemble,
+    checkpoint: Callable[[dict], None] | None = None,
+    resume: dict | None = None,
 ) -> dict[str, object]:
     """Steps 1-3: EM mixtures, ranked samples, ranking ensemble; trains ``reward`` in place.
+
+    ``checkpoint`` and ``resume`` are those of :meth:`RankingRewardEnsemble.fit` (saved every
+    :data:`REWARD_CHECKPOINT_EVERY_S` seconds); the ranked samples are drawn again on resume, from the same
+    seed, so the resumed fit sees the same data.
 
     Besides the per-member validation results of :meth:`RankingRewardEnsemble.fit`, the ensemble's reward
     is scored on fresh held-out samples (``ceil(validation_split * n)`` per level and context) drawn after
@@ -175,7 +189,7 @@ def learn_reward(
     descriptors, levels = ranked_descriptors(
         task, noise_ranked_samples(em, multipliers, n, generator), data.train_contexts
     )
-    result = reward.fit(descriptors, levels)
+    result = reward.fit(descriptors, levels, checkpoint, REWARD_CHECKPOINT_EVERY_S, resume)
     members = result.pop("members")
 
     n_heldout = max(1, math.ceil(config.discriminator.validation_split * n))
@@ -307,12 +321,19 @@ def train_drex(
     reward = RankingRewardEnsemble(config.discriminator, task.num_features, task.num_steps, config.seed)
     state = DrexState(0, policies, reward, generator, {})
     checkpoint = run.load_checkpoint() if resume else None
-    if checkpoint is not None:
+    if checkpoint is not None and "reward_fit" not in checkpoint:
         _restore(state, checkpoint)
-    else:
+    else:  # learn the reward, or go on learning it from where an interrupted run left off
+        partial = checkpoint["reward_fit"] if checkpoint is not None else None
+        earlier_s = checkpoint["elapsed_s"] if checkpoint is not None else 0.0
         started = time.perf_counter()
-        state.reward_learning = learn_reward(config, task, data, reward)
-        state.reward_learning["wall_time_s"] = time.perf_counter() - started
+
+        def save_partial(fit_state: dict) -> None:
+            elapsed_s = earlier_s + time.perf_counter() - started
+            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": elapsed_s})
+
+        state.reward_learning = learn_reward(config, task, data, reward, save_partial, partial)
+        state.reward_learning["wall_time_s"] = earlier_s + time.perf_counter() - started
         state.elapsed_s = state.reward_learning["wall_time_s"]
         run.save_checkpoint(_checkpoint(state))  # iteration 0: the reward is never learned twice
     for name in ("metrics.csv", "timings.csv"):
