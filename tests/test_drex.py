@@ -251,6 +251,11 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
         assert column in rows[0]
     assert rows[0]["reward_learning/validation_spearman"] != "" and rows[1]["reward_learning/epochs"] == ""
     assert "reward_learning" in _rows(full / "timings.csv")[0]
+    epochs = _rows(full / "reward_learning.csv")  # TINY: 4 epochs, the first is the warmup
+    assert [int(r["epoch"]) for r in epochs] == list(range(len(epochs))) and 2 < len(epochs) <= 4
+    assert epochs[0]["validation_loss"] == "nan" and float(epochs[-1]["best_validation_loss"]) > 0
+    stops = sum(int(r["active_members"]) for r in epochs) - sum(learning["members"]["epochs"])
+    assert 0 <= stops <= 2  # a member's stopping epoch trains but is not recorded
     for plot in ("train_policies.png", "test_policies.png", "learning_curves.png"):
         assert (full / "plots" / plot).is_file()
 
@@ -292,6 +297,7 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
     resumed = CliRunner().invoke(app, [*resume[:-1], str(cut.path)])
     assert resumed.exit_code == 0, resumed.output
     assert _rows(cut.path / "metrics.csv") == rows
+    assert _rows(cut.path / "reward_learning.csv") == _rows(full / "reward_learning.csv")
     assert _summary(cut.path / "summary.json") == _summary(full / "summary.json")
     evaluated = CliRunner().invoke(app, ["evaluate", str(full)])
     assert evaluated.exit_code == 0, evaluated.output

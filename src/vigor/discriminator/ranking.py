@@ -235,6 +235,7 @@ class RankingRewardEnsemble:
         checkpoint: Callable[[dict], None] | None = None,
         checkpoint_every_s: float = 300.0,
         resume: dict | None = None,
+        on_epoch: Callable[[dict[str, float]], None] | None = None,
     ) -> dict[str, object]:
         """Train every member from its current weights on ranked samples.
 
@@ -249,6 +250,10 @@ class RankingRewardEnsemble:
             levels: ``[N]`` integer noise levels (0 = least noise = ranked highest).
             checkpoint: called with the resumable state; checkpoint_every_s: seconds between calls.
             resume: a state ``checkpoint`` received.
+            on_epoch: called after every epoch (before its checkpoint) with ``epoch`` (0-based),
+                ``active_members`` (members that trained in it), their mean training ``loss`` and mean
+                ``validation_loss`` (NaN during the warmup), and ``best_validation_loss`` (mean over the
+                members with a best snapshot, NaN before).
 
         Returns:
             Means over the members of ``epochs`` (recorded epochs, a stopping epoch excluded),
@@ -286,7 +291,9 @@ class RankingRewardEnsemble:
 
         last_saved = time.monotonic()
         while p.epoch < cfg.max_epochs and bool(p.active.any()):
+            trained = p.active.clone()
             train_loss = self._train_epoch(opt, x_train, l_train, p.active)
+            val_loss = torch.full_like(train_loss, math.nan)
             if p.warmup >= 0:  # the first warmup + 1 epochs never count (no validation pass needed)
                 p.warmup -= 1
                 stop = torch.zeros_like(p.active)
@@ -308,6 +315,14 @@ class RankingRewardEnsemble:
             if bool(stop.any()):
                 restore(stop)
             p.active &= ~stop
+            if on_epoch is not None:  # (means of empty selections are NaN)
+                on_epoch({
+                    "epoch": p.epoch,
+                    "active_members": int(trained.sum()),
+                    "loss": float(train_loss[trained].mean()),
+                    "validation_loss": float(val_loss[trained].mean()),
+                    "best_validation_loss": float(p.best_loss[p.has_best].mean()),
+                })  # fmt: skip
             p.epoch += 1
             if checkpoint is not None and time.monotonic() - last_saved >= checkpoint_every_s:
                 checkpoint({**p.state_dict(), "order": order.cpu(), "optimizer": opt.state_dict(),

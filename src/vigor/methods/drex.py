@@ -23,9 +23,9 @@ better" (pitfall 19), and the rank target is the level index (the original regre
 
 :func:`train_drex` is the driver, with VIGOR's run-directory contract: the reward is learned first and
 checkpointed (a run interrupted later never learns it again; one interrupted while learning it goes on from
-its last in-fit checkpoint, at most :data:`REWARD_CHECKPOINT_EVERY_S` old), then every policy iteration
-writes its ``metrics.csv`` / ``timings.csv`` rows and a checkpoint, so a resumed run continues
-bit-identically.
+its last in-fit checkpoint, at most :data:`REWARD_CHECKPOINT_EVERY_S` old; every epoch of it is a row of
+``reward_learning.csv``), then every policy iteration writes its ``metrics.csv`` / ``timings.csv`` rows and
+a checkpoint, so a resumed run continues bit-identically.
 
 Shapes: ``L`` noise levels, ``Ct`` training contexts, ``n`` samples per level and context, ``C`` contexts
 (train first, then test), ``K`` components, ``S`` samples per component, ``D`` ProMP parameters.
@@ -67,6 +67,8 @@ EM_REG_COVAR = 1e-6
 _RANKED_SAMPLES_STREAM = 0xD3E7
 #: Seconds between two checkpoints inside reward learning (hours for the paper's Panda and Box Pusher sizes).
 REWARD_CHECKPOINT_EVERY_S = 300.0
+#: The run directory's per-epoch record of reward learning (see :meth:`RankingRewardEnsemble.fit`).
+REWARD_LEARNING_CSV = "reward_learning.csv"
 NO_WEIGHTS = "EM+D-REX fits its EM mixtures to the demonstrations' ProMP weights, and this dataset has none"
 
 
@@ -154,10 +156,11 @@ def learn_reward(
     reward: RankingRewardEnsemble,
     checkpoint: Callable[[dict], None] | None = None,
     resume: dict | None = None,
+    on_epoch: Callable[[dict[str, float]], None] | None = None,
 ) -> dict[str, object]:
     """Steps 1-3: EM mixtures, ranked samples, ranking ensemble; trains ``reward`` in place.
 
-    ``checkpoint`` and ``resume`` are those of :meth:`RankingRewardEnsemble.fit` (saved every
+    ``checkpoint``, ``resume`` and ``on_epoch`` are those of :meth:`RankingRewardEnsemble.fit` (saved every
     :data:`REWARD_CHECKPOINT_EVERY_S` seconds); the ranked samples are drawn again on resume, from the same
     seed, so the resumed fit sees the same data.
 
@@ -189,7 +192,7 @@ def learn_reward(
     descriptors, levels = ranked_descriptors(
         task, noise_ranked_samples(em, multipliers, n, generator), data.train_contexts
     )
-    result = reward.fit(descriptors, levels, checkpoint, REWARD_CHECKPOINT_EVERY_S, resume)
+    result = reward.fit(descriptors, levels, checkpoint, REWARD_CHECKPOINT_EVERY_S, resume, on_epoch)
     members = result.pop("members")
 
     n_heldout = max(1, math.ceil(config.discriminator.validation_split * n))
@@ -328,12 +331,20 @@ def train_drex(
         earlier_s = checkpoint["elapsed_s"] if checkpoint is not None else 0.0
         started = time.perf_counter()
 
-        def save_partial(fit_state: dict) -> None:
-            elapsed_s = earlier_s + time.perf_counter() - started
-            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": elapsed_s})
+        # the epochs after the in-fit checkpoint are learned again
+        run.truncate_rows(REWARD_LEARNING_CSV, partial["progress"]["epoch"] - 1 if partial else -1)
 
-        state.reward_learning = learn_reward(config, task, data, reward, save_partial, partial)
-        state.reward_learning["wall_time_s"] = earlier_s + time.perf_counter() - started
+        def elapsed_s() -> float:
+            return earlier_s + time.perf_counter() - started
+
+        def save_partial(fit_state: dict) -> None:
+            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": elapsed_s()})
+
+        def log_epoch(row: dict[str, float]) -> None:
+            run.append_row(REWARD_LEARNING_CSV, {**row, "wall_time_s": elapsed_s()})
+
+        state.reward_learning = learn_reward(config, task, data, reward, save_partial, partial, log_epoch)
+        state.reward_learning["wall_time_s"] = elapsed_s()
         state.elapsed_s = state.reward_learning["wall_time_s"]
         run.save_checkpoint(_checkpoint(state))  # iteration 0: the reward is never learned twice
     for name in ("metrics.csv", "timings.csv"):
