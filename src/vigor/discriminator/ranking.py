@@ -46,12 +46,12 @@ from vigor.config import DiscriminatorConfig
 from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
 from vigor.discriminator.training import (
     MaskedAdam,
-    _bcast,
-    _derived_seed,
-    _gather_members,
-    _generator,
+    broadcast_members,
     default_device,
+    derived_seed,
+    gather_members,
     resolve_precision,
+    seeded_generator,
     training_autocast,
 )
 from vigor.errors import UserError
@@ -217,12 +217,12 @@ class RankingRewardEnsemble:
         self.num_features, self.num_steps = num_features, num_steps
         self.device = torch.device(device) if device is not None else default_device()
         E = config.num_discriminators
-        initial = [_generator(seed, 0, e) for e in range(E)]
+        initial = [seeded_generator(seed, 0, e) for e in range(E)]
         self.network = EnsembleDiscriminator.from_config(config, num_features, initial).to(self.device)
         self.network.eval()
         self.num_members = self.network.num_members
-        self.shuffle_generators = [_generator(seed, 1, e) for e in range(E)]
-        self.dropout_masks = DropoutMasks(_derived_seed(seed, 2), self.device)
+        self.shuffle_generators = [seeded_generator(seed, 1, e) for e in range(E)]
+        self.dropout_masks = DropoutMasks(derived_seed(seed, 2), self.device)
         self._autocast = training_autocast(config, self.device)
         self._bf16_copy: torch.nn.Module | None = None
 
@@ -287,7 +287,7 @@ class RankingRewardEnsemble:
         def restore(members: torch.Tensor) -> None:
             opt.flat.copy_(torch.where(opt.expand(members), p.best_params, opt.flat))
             for snapshot, b in zip(p.best_buffers, buffers, strict=True):
-                b.copy_(torch.where(_bcast(members, b), snapshot, b))
+                b.copy_(torch.where(broadcast_members(members, b), snapshot, b))
 
         last_saved = time.monotonic()
         while p.epoch < cfg.max_epochs and bool(p.active.any()):
@@ -306,7 +306,7 @@ class RankingRewardEnsemble:
                 if bool(improved.any()):
                     p.best_params.copy_(torch.where(opt.expand(improved), opt.flat, p.best_params))
                     for snapshot, b in zip(p.best_buffers, buffers, strict=True):
-                        snapshot.copy_(torch.where(_bcast(improved, b), b, snapshot))
+                        snapshot.copy_(torch.where(broadcast_members(improved, b), b, snapshot))
                 p.patience = torch.where(improved, cfg.patience, p.patience - p.active.long())
                 stop = p.active & ~improved & (p.patience <= 0)
             recorded = p.active & ~stop  # the epoch that triggers a stop is not part of the history
@@ -381,7 +381,7 @@ class RankingRewardEnsemble:
         total = x.new_zeros(E)
         for start in range(0, n, self.config.batch_size):
             index = order[:, start : start + self.config.batch_size]
-            xb = _gather_members(x, index)
+            xb = gather_members(x, index)
             lb = torch.gather(levels, 1, index)
             saved = [b.clone() for b in buffers]  # BN statistics of stopped members must not move
             with self._autocast:
@@ -393,7 +393,7 @@ class RankingRewardEnsemble:
             opt.step(active)
             with torch.no_grad():
                 for b, old in zip(buffers, saved, strict=True):
-                    b.copy_(torch.where(_bcast(active, b), b, old))
+                    b.copy_(torch.where(broadcast_members(active, b), b, old))
                 total += loss.detach() * index.shape[1]
         return total / n
 

@@ -50,7 +50,7 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _bcast(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+def broadcast_members(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """``[E]`` -> ``[E, 1, ..., 1]`` broadcastable against ``like`` (leading member dimension)."""
     return mask.view(-1, *([1] * (like.dim() - 1)))
 
@@ -147,7 +147,7 @@ class MaskedAdam:
         self.exp_avg_sq.copy_(state["exp_avg_sq"])
 
 
-def _gather_members(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+def gather_members(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``x[e, index[e]]`` for every member: ``x`` ``[E, n, ...]``, ``index`` ``[E, b]`` -> ``[E, b, ...]``.
 
     One ``index_select`` on the flattened samples (``take_along_dim`` is several times slower here).
@@ -171,15 +171,15 @@ def interleave_order(num_first: int, num_second: int) -> torch.Tensor:
     return torch.tensor([index for *_, index in sorted(keys)], dtype=torch.int64)
 
 
-def _derived_seed(seed: int, *stream: int) -> int:
+def derived_seed(seed: int, *stream: int) -> int:
     """An independent seed per purpose, all derived from ``seed``: (0, e) initial weights of member ``e``,
     (1, e) shuffles of member ``e``, (2,) dropout masks."""
     state = np.random.SeedSequence([int(seed) % 2**64, *stream]).generate_state(1, dtype=np.uint64)[0]
     return int(state) & 0x7FFF_FFFF_FFFF_FFFF
 
 
-def _generator(seed: int, *stream: int) -> torch.Generator:
-    return torch.Generator().manual_seed(_derived_seed(seed, *stream))
+def seeded_generator(seed: int, *stream: int) -> torch.Generator:
+    return torch.Generator().manual_seed(derived_seed(seed, *stream))
 
 
 def resolve_precision(
@@ -236,15 +236,15 @@ class DiscriminatorEnsemble:
         E = config.num_discriminators
         # per-member generators: member e's weights and shuffles depend on (seed, e) only, not on E; the
         # weights are drawn on the CPU so that an ensemble starts from the same weights on every device
-        initial = [_generator(seed, 0, e) for e in range(E)]
+        initial = [seeded_generator(seed, 0, e) for e in range(E)]
         network = EnsembleDiscriminator.from_config(config, num_features, initial)
         self.network = network.to(self.device)
         self.network.eval()
         self.num_members = self.network.num_members
         self.optimizer = MaskedAdam(self.network.parameters(), config.learning_rate)
         # CPU generators: the permutations are tiny and moved to the device
-        self.shuffle_generators = [_generator(seed, 1, e) for e in range(E)]
-        self.dropout_masks = DropoutMasks(_derived_seed(seed, 2), self.device)
+        self.shuffle_generators = [seeded_generator(seed, 1, e) for e in range(E)]
+        self.dropout_masks = DropoutMasks(derived_seed(seed, 2), self.device)
         self.num_fits = 0
         self._autocast = training_autocast(config, self.device)
         self._bf16_copy: tuple[int, torch.nn.Module] | None = None
@@ -279,7 +279,7 @@ class DiscriminatorEnsemble:
 
         # The original shuffles the learner array every iteration (not the experts); it decides which
         # learners land in the validation slots. Each member shuffles its own samples.
-        learner = _gather_members(learner, self._permutations(Nl))
+        learner = gather_members(learner, self._permutations(Nl))
         slots = interleave_order(Nl, Ne).to(self.device)
         data = torch.cat([learner, expert.expand(E, *expert.shape)], dim=1)[:, slots]  # [E, N, T, F]
         labels = torch.cat([torch.zeros(Nl), torch.ones(Ne)]).to(self.device)[slots]
@@ -322,7 +322,7 @@ class DiscriminatorEnsemble:
                 if bool(improved.any()):
                     best_params.copy_(torch.where(opt.expand(improved), opt.flat, best_params))
                     for snapshot, b in zip(best_buffers, buffers, strict=True):
-                        snapshot.copy_(torch.where(_bcast(improved, b), b, snapshot))
+                        snapshot.copy_(torch.where(broadcast_members(improved, b), b, snapshot))
                 patience = torch.where(improved, cfg.patience, patience - active.long())
                 stop = active & ~improved & (patience <= 0)
             # the epoch that triggers a stop is not part of the history (as in the original)
@@ -334,7 +334,7 @@ class DiscriminatorEnsemble:
             if bool(stop.any()):
                 opt.flat.copy_(torch.where(opt.expand(stop), best_params, opt.flat))
                 for snapshot, b in zip(best_buffers, buffers, strict=True):
-                    b.copy_(torch.where(_bcast(stop, b), snapshot, b))
+                    b.copy_(torch.where(broadcast_members(stop, b), snapshot, b))
             active = active & ~stop
 
         self.network.eval()
@@ -385,7 +385,7 @@ class DiscriminatorEnsemble:
         correct = x.new_zeros(E)
         for start in range(0, n, self.config.batch_size):
             index = order[:, start:start + self.config.batch_size]  # [E, b]
-            xb = _gather_members(x, index)
+            xb = gather_members(x, index)
             yb, wb = labels[index], weights[index]
             saved = [b.clone() for b in buffers]  # BN running stats of stopped members must not move
             with self._autocast:
@@ -399,7 +399,7 @@ class DiscriminatorEnsemble:
             self.optimizer.step(active)
             with torch.no_grad():
                 for b, old in zip(buffers, saved, strict=True):
-                    b.copy_(torch.where(_bcast(active, b), b, old))
+                    b.copy_(torch.where(broadcast_members(active, b), b, old))
                 b_size = index.shape[1]
                 total_loss += loss.detach() * b_size
                 correct += ((logits.detach().sum(-1) > 0) == (yb > 0.5)).sum(dim=1)
