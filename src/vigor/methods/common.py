@@ -8,6 +8,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -157,6 +158,68 @@ def evaluate_splits(
         )
         row.update(split_row(split, task, splits[split]))
     return row, splits
+
+
+class PolicySearchState(Protocol):
+    """What :func:`run_policy_iterations` needs of a policy-search method's state (VIGOR, EM+D-REX)."""
+
+    iteration: int  #: completed iterations
+    policies: GaussianMixtures  #: one mixture per context, train contexts first
+    elapsed_s: float  #: wall time of the run so far, across resumes
+
+
+def run_policy_iterations(
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    run: RunDirectory,
+    state: PolicySearchState,
+    update: Callable[[PhaseTimer], dict[str, float]],
+    checkpoint: Callable[[], dict],
+    progress: ProgressCallback | None = None,
+    first_row: dict[str, float] | None = None,
+    first_timings: dict[str, float] | None = None,
+) -> dict[str, PolicyEvaluation]:
+    """The driver loop VIGOR and EM+D-REX share, from ``state.iteration`` to ``config.iterations``.
+
+    Per iteration: ``update(timer)`` (one update of every component, returning its metrics), an evaluation
+    every ``evaluation.every`` iterations and at the last, one row of ``metrics.csv`` and of
+    ``timings.csv``, then ``run.save_checkpoint(checkpoint())``; rows a resumed run had written after its
+    last checkpoint are dropped first. ``first_row`` and ``first_timings`` add columns to iteration 0's
+    ``metrics.csv`` and ``timings.csv`` rows only (the one-off reward learning of EM+D-REX).
+
+    Returns:
+        The train and test evaluations of the final policies.
+    """
+    for name in ("metrics.csv", "timings.csv"):
+        run.truncate_rows(name, state.iteration - 1)
+    splits = None
+    while state.iteration < config.iterations:
+        started = time.perf_counter()
+        timer = PhaseTimer()
+        row: dict[str, float] = {"iteration": state.iteration}
+        metrics = update(timer)
+        last = state.iteration == config.iterations - 1
+        if last or state.iteration % config.evaluation.every == 0:
+            with timer("evaluation"):
+                evaluation_row, splits = evaluate_splits(config, task, state.policies, data, state.iteration)
+            metrics.update(evaluation_row)
+        if state.iteration == 0:
+            metrics.update(first_row or {})
+            timer.seconds.update(first_timings or {})
+        state.elapsed_s += time.perf_counter() - started
+        row["wall_time_s"] = state.elapsed_s
+        row.update(metrics)
+        run.append_row("metrics.csv", row)
+        iteration_s = time.perf_counter() - started
+        run.append_row("timings.csv", {"iteration": state.iteration, **timer.seconds, "total": iteration_s})
+        state.iteration += 1
+        run.save_checkpoint(checkpoint())
+        if progress is not None:
+            progress(state.iteration, config.iterations, row)
+    if splits is None:  # resumed after the last iteration had already run
+        _, splits = evaluate_splits(config, task, state.policies, data, config.iterations - 1)
+    return splits
 
 
 def build_summary(

@@ -51,7 +51,7 @@ from vigor.methods.common import (
     ExperimentData,
     PhaseTimer,
     ProgressCallback,
-    evaluate_splits,
+    run_policy_iterations,
     seed_everything,
     write_results,
 )
@@ -347,36 +347,15 @@ def train_drex(
         state.reward_learning["wall_time_s"] = elapsed_s()
         state.elapsed_s = state.reward_learning["wall_time_s"]
         run.save_checkpoint(_checkpoint(state))  # iteration 0: the reward is never learned twice
-    for name in ("metrics.csv", "timings.csv"):
-        run.truncate_rows(name, state.iteration - 1)
 
-    splits = None
-    while state.iteration < config.iterations:
-        started = time.perf_counter()
-        timer = PhaseTimer()
-        row: dict[str, float] = {"iteration": state.iteration}
-        metrics = drex_iteration(state, task, contexts, config, timer)
-        last = state.iteration == config.iterations - 1
-        if last or state.iteration % config.evaluation.every == 0:
-            with timer("evaluation"):
-                evaluation_row, splits = evaluate_splits(config, task, state.policies, data, state.iteration)
-            metrics.update(evaluation_row)
-        if state.iteration == 0:  # the one-off reward learning goes into the first row
-            metrics.update(_reward_learning_columns(state.reward_learning))
-            timer.seconds["reward_learning"] = state.reward_learning["wall_time_s"]
-        state.elapsed_s += time.perf_counter() - started
-        row["wall_time_s"] = state.elapsed_s
-        row.update(metrics)
-        run.append_row("metrics.csv", row)
-        iteration_s = time.perf_counter() - started
-        run.append_row("timings.csv", {"iteration": state.iteration, **timer.seconds, "total": iteration_s})
-        state.iteration += 1
-        run.save_checkpoint(_checkpoint(state))
-        if progress is not None:
-            progress(state.iteration, config.iterations, row)
+    def update(timer: PhaseTimer) -> dict[str, float]:
+        return drex_iteration(state, task, contexts, config, timer)
 
-    if splits is None:  # resumed after the last iteration had already run
-        _, splits = evaluate_splits(config, task, state.policies, data, config.iterations - 1)
+    splits = run_policy_iterations(
+        config, task, data, run, state, update, lambda: _checkpoint(state), progress,
+        first_row=_reward_learning_columns(state.reward_learning),
+        first_timings={"reward_learning": state.reward_learning["wall_time_s"]},
+    )  # fmt: skip
     summary = write_results(run, config, task, data, splits, state.elapsed_s)
     summary["reward_learning"] = state.reward_learning
     run.write_summary(summary)

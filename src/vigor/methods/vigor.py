@@ -3,7 +3,9 @@
 Read :func:`vigor_iteration` next to the paper's Algorithm 1: it is the loop body (lines 4-18). The math
 lives in small named pieces beside it: the mixtures in :mod:`vigor.policy.gmm`, the surrogate fit and the
 KL-bounded MORE step in :mod:`vigor.policy.more`, the discriminator ensemble in :mod:`vigor.discriminator`.
-:func:`train_vigor` is the driver around it: initial policies, checkpoints, evaluation, the run directory.
+:func:`train_vigor` is the driver around it: initial policies and discriminators, then the loop of
+checkpoints, evaluations and run-directory rows that EM+D-REX shares
+(:func:`~vigor.methods.common.run_policy_iterations`).
 
 Shapes: ``C`` contexts (train first, then test), ``K`` components, ``S`` samples per component, ``D``
 ProMP parameters, ``E`` discriminators, ``T`` steps, ``F`` descriptor features.
@@ -12,7 +14,6 @@ ProMP parameters, ``E`` discriminators, ``T`` steps, ``F`` descriptor features.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import torch
@@ -23,8 +24,8 @@ from vigor.methods.common import (
     ExperimentData,
     PhaseTimer,
     ProgressCallback,
-    evaluate_splits,
     expert_descriptors,
+    run_policy_iterations,
     seed_everything,
     write_results,
 )
@@ -147,35 +148,13 @@ def train_vigor(
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
         _restore(state, checkpoint)
-    for name in ("metrics.csv", "timings.csv"):
-        run.truncate_rows(name, state.iteration - 1)
 
-    splits = None
-    while state.iteration < config.iterations:
-        started = time.perf_counter()
-        timer = PhaseTimer()
-        row: dict[str, float] = {"iteration": state.iteration}
-        metrics = vigor_iteration(state, task, expert, contexts, config, timer)
-        last = state.iteration == config.iterations - 1
-        if last or state.iteration % config.evaluation.every == 0:
-            with timer("evaluation"):
-                evaluation_row, splits = evaluate_splits(config, task, state.policies, data, state.iteration)
-            metrics.update(evaluation_row)
-        state.elapsed_s += time.perf_counter() - started
-        row["wall_time_s"] = state.elapsed_s
-        row.update(metrics)
-        run.append_row("metrics.csv", row)
-        run.append_row(
-            "timings.csv",
-            {"iteration": state.iteration, **timer.seconds, "total": time.perf_counter() - started},
-        )
-        state.iteration += 1
-        run.save_checkpoint(_checkpoint(state))
-        if progress is not None:
-            progress(state.iteration, config.iterations, row)
+    def update(timer: PhaseTimer) -> dict[str, float]:
+        return vigor_iteration(state, task, expert, contexts, config, timer)
 
-    if splits is None:  # resumed after the last iteration had already run
-        _, splits = evaluate_splits(config, task, state.policies, data, config.iterations - 1)
+    splits = run_policy_iterations(
+        config, task, data, run, state, update, lambda: _checkpoint(state), progress
+    )
     return write_results(run, config, task, data, splits, state.elapsed_s)
 
 
