@@ -276,13 +276,12 @@ class RankingRewardEnsemble:
         buffers = list(self.network.buffers())
         if resume is None:
             order = self._permutations(N)  # [E, N]: each member its own copy of the data set
-            progress = _FitProgress.start(E, cfg, opt.flat, buffers, dev)
+            p = _FitProgress.start(E, cfg, opt.flat, buffers, dev)
         else:
-            order, progress = self._resume(resume, opt, N)
+            order, p = self._resume(resume, opt, N)
         train_index, val_index = order[:, :num_train], order[:, num_train:]
         x_train, l_train = x[train_index], levels[train_index]  # [E, n, T, F], [E, n]
         x_val, l_val = x[val_index], levels[val_index]
-        p = progress
 
         def restore(members: torch.Tensor) -> None:
             opt.flat.copy_(torch.where(opt.expand(members), p.best_params, opt.flat))
