@@ -174,7 +174,7 @@ def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint() -> 
     full = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
     saved: list[dict] = []
     expected = full.fit(descriptors, levels, checkpoint=saved.append, checkpoint_every_s=0.0)
-    assert [state["progress"]["epoch"] for state in saved] == list(range(1, len(saved) + 1))
+    assert [RankingRewardEnsemble.completed_epochs(s) for s in saved] == list(range(1, len(saved) + 1))
     epochs = expected["members"]["epochs"]
     assert max(epochs) < 11 and min(epochs) < max(epochs)  # both stopped early, at different epochs
     for cut in (1, 4, len(saved) - 1):  # during the warmup, after it, and with a member already stopped
@@ -287,7 +287,7 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
 
     def save_then_interrupt(state: dict) -> None:
         save(state)
-        if state.get("reward_fit", {}).get("progress", {}).get("epoch") == 2:
+        if "reward_fit" in state and RankingRewardEnsemble.completed_epochs(state["reward_fit"]) == 2:
             raise KeyboardInterrupt
 
     monkeypatch.setattr(cut, "save_checkpoint", save_then_interrupt)

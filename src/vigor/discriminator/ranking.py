@@ -346,6 +346,11 @@ class RankingRewardEnsemble:
         result["members"] = members
         return result
 
+    @staticmethod
+    def completed_epochs(fit_state: dict) -> int:
+        """The number of epochs a fit state of :meth:`fit`'s ``checkpoint`` has behind it."""
+        return int(fit_state["progress"]["epoch"])
+
     def _resume(self, state: dict, opt: MaskedAdam, num_samples: int) -> tuple[torch.Tensor, _FitProgress]:
         """Load a fit state of :meth:`fit`'s ``checkpoint`` into the networks, ``opt`` and the generators."""
         if state.get("num_samples") != num_samples:

@@ -332,7 +332,8 @@ def train_drex(
         started = time.perf_counter()
 
         # the epochs after the in-fit checkpoint are learned again
-        run.truncate_rows(REWARD_LEARNING_CSV, partial["progress"]["epoch"] - 1 if partial else -1)
+        epochs_kept = RankingRewardEnsemble.completed_epochs(partial) if partial else 0
+        run.truncate_rows(REWARD_LEARNING_CSV, epochs_kept - 1)
 
         def elapsed_s() -> float:
             return earlier_s + time.perf_counter() - started
