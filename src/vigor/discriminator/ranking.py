@@ -155,7 +155,8 @@ class _FitProgress:
 
     @classmethod
     def start(
-        cls, E: int, cfg: DiscriminatorConfig, flat: torch.Tensor, buffers: list[torch.Tensor], device
+        cls, E: int, cfg: DiscriminatorConfig, flat: torch.Tensor, buffers: list[torch.Tensor],
+        device: torch.device,
     ) -> _FitProgress:
         def full(value, dtype=torch.float32) -> torch.Tensor:
             return torch.full((E,), value, dtype=dtype, device=device)
@@ -182,7 +183,7 @@ class _FitProgress:
         return {"progress": copies}
 
     @classmethod
-    def from_state_dict(cls, state: dict, device) -> _FitProgress:
+    def from_state_dict(cls, state: dict, device: torch.device) -> _FitProgress:
         saved = dict(state["progress"])
         saved["best_buffers"] = [b.to(device) for b in saved["best_buffers"]]
         return cls(**{k: v.to(device) if torch.is_tensor(v) else v for k, v in saved.items()})
