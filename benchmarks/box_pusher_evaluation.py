@@ -18,14 +18,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
-from vigor.demos import load_demos  # noqa: E402
 from vigor.evaluation import evaluate_policies, split_summary  # noqa: E402
-from vigor.methods.common import split_data  # noqa: E402
-from vigor.methods.vigor import final_policies  # noqa: E402
+from vigor.methods.driver import final_policies  # noqa: E402
 from vigor.policy.gmm import GaussianMixtures  # noqa: E402
+from vigor.runner import prepare, read_run_config  # noqa: E402
 from vigor.runs import RunDirectory  # noqa: E402
 from vigor.runtime import configure_threads  # noqa: E402
-from vigor.tasks import get_task  # noqa: E402
 
 
 def main() -> None:
@@ -35,10 +33,9 @@ def main() -> None:
     args = parser.parse_args()
     configure_threads()
     run = RunDirectory(args.run)
-    config = run.read_config()
-    task = get_task(config.task, config.descriptor)
-    data = split_data(config, task, load_demos(config.data.demos, task), config.data.demos)
-    policies = final_policies(run)
+    config = read_run_config(run)
+    task, data = prepare(config)
+    policies, _ = final_policies(run)
     Ct = len(data.train_contexts)
     test = GaussianMixtures(policies.means[Ct:], policies.chols[Ct:])
     samples = config.evaluation.samples_per_component
@@ -50,9 +47,11 @@ def main() -> None:
         summary = split_summary(task, evaluation)
         times.append(time.perf_counter() - start)
     C, K = test.means.shape[:2]
-    print(f"{C} contexts x {K} components x {samples} samples: "
-          f"{', '.join(f'{t:.2f}' for t in times)} s; median {statistics.median(times):.2f} s "
-          f"(test success_rate {summary['success_rate']:.2f})")
+    print(
+        f"{C} contexts x {K} components x {samples} samples: "
+        f"{', '.join(f'{t:.2f}' for t in times)} s; median {statistics.median(times):.2f} s "
+        f"(test success_rate {summary['success_rate']:.2f})"
+    )
 
 
 if __name__ == "__main__":

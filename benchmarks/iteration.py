@@ -18,13 +18,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
-from vigor.config import resolve_config  # noqa: E402
-from vigor.demos import load_demos  # noqa: E402
-from vigor.methods import METHODS  # noqa: E402
-from vigor.methods.common import split_data  # noqa: E402
+from vigor.runner import resolve_config, train  # noqa: E402
 from vigor.runs import RunDirectory  # noqa: E402
 from vigor.runtime import configure_threads, keep_freed_memory  # noqa: E402
-from vigor.tasks import get_task  # noqa: E402
 
 
 def main() -> None:
@@ -39,12 +35,8 @@ def main() -> None:
     config = resolve_config(
         args.task, "vigor", None, args.overrides, iterations=args.iterations + args.warmup
     )
-    task = get_task(config.task, config.descriptor)
-    data = split_data(config, task, load_demos(config.data.demos, task), "built-in demonstrations")
     with tempfile.TemporaryDirectory() as directory:
-        run = RunDirectory(directory)
-        run.write_config(config)
-        METHODS["vigor"](config, task, data, run)
+        train(config, RunDirectory(directory))
         with open(os.path.join(directory, "timings.csv"), newline="") as handle:
             rows = list(csv.DictReader(handle))[args.warmup :]
     print(

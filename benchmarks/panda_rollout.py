@@ -20,8 +20,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from vigor.runtime import configure_threads  # noqa: E402
-from vigor.tasks.panda_kinematics import grasp_target_joint_major  # noqa: E402
 from vigor.tasks.panda_reacher import PandaReacher  # noqa: E402
+from vigor.tasks.panda_reacher.kinematics import grasp_target_joint_major  # noqa: E402
 
 NUM_ROLLOUTS = 12 * 5 * 1536
 

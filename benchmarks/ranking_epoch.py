@@ -18,8 +18,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
-from vigor.config import resolve_config  # noqa: E402
 from vigor.discriminator.ranking import RankingRewardEnsemble  # noqa: E402
+from vigor.runner import resolve_config  # noqa: E402
 from vigor.runtime import configure_threads  # noqa: E402
 from vigor.tasks import get_task  # noqa: E402
 
@@ -39,7 +39,10 @@ def main() -> None:
     series = torch.randn(len(levels), task.num_steps, task.num_features, generator=generator)
     for precision in args.precisions:
         network = dataclasses.replace(
-            config.discriminator, max_epochs=args.epochs, warmup=0, patience=args.epochs + 1,
+            config.discriminator,
+            max_epochs=args.epochs,
+            warmup=0,
+            patience=args.epochs + 1,
             training_precision=precision,
         )
         ensemble = RankingRewardEnsemble(network, task.num_features, task.num_steps, seed=0)

@@ -12,18 +12,20 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from vigor.cli import _setup_run, app
-from vigor.config import TrajectoryBCConfig, resolve_config
+from vigor.cli import app
+from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
-from vigor.methods import METHODS
+from vigor.methods import METHODS, driver
 from vigor.methods.bc_trajectory import (
     FlatAdam,
-    MixtureDensityMLP,
+    TrajectoryBC,
+    TrajectoryBCConfig,
+    TrajectoryMixtureBC,
     fit_trajectory_bc,
     log_every,
-    train_bc_trajectory,
 )
-from vigor.methods.common import ExperimentData
+from vigor.policy.mdn import MixtureDensityMLP
+from vigor.runner import prepare, resolve_config, train
 from vigor.runs import RunDirectory
 
 D_ = torch.distributions
@@ -163,7 +165,7 @@ def _summary(path: Path) -> dict:
 
 
 def test_methods_are_registered():
-    assert METHODS["bc-t"] is train_bc_trajectory and METHODS["bcgmm-t"] is train_bc_trajectory
+    assert METHODS["bc-t"] is TrajectoryBC and METHODS["bcgmm-t"] is TrajectoryMixtureBC
     assert resolve_config("planar-reacher", "bc-t").bc.width == 256
     gmm = resolve_config("planar-reacher", "bcgmm-t").bc
     assert (gmm.layers, gmm.width, gmm.num_components, gmm.epochs) == (4, 64, 5, 30000)
@@ -175,7 +177,8 @@ def test_cli_run_writes_the_run_directory(tmp_path, method, components):
     out = tmp_path / "run"
     _train("--method", method, "--out", str(out), *SMALL)
     rows = _rows(out)
-    assert [int(r["iteration"]) for r in rows] == list(range(2, 61, 2))
+    assert [int(r["iteration"]) for r in rows] == list(range(30))
+    assert [int(r["bc/epochs"]) for r in rows] == list(range(2, 61, 2))
     for column in ("bc/loss", "bc/nll", "bc/entropy", "test/success_rate", "train/distinct_solutions"):
         assert rows[-1][column] != ""
     summary = json.loads((out / "summary.json").read_text())
@@ -205,36 +208,35 @@ def test_same_seed_same_run_and_resume_continues_bit_identically(tmp_path):
 
     # Interrupt a third run after 4 logging blocks, then continue it with `vigor train --resume`.
     config = resolve_config("planar-reacher", "bcgmm-t", overrides=SMALL[1::2], seed=3)
-    task, data = _setup_run(config)
     run = RunDirectory(tmp_path / "cut")
-    run.write_config(config)
     blocks = []
 
     def interrupt(iteration, total, row):
         blocks.append(iteration)
-        if len(blocks) == 4:
+        if len(blocks) == 5:
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
-        train_bc_trajectory(config, task, data, run, progress=interrupt)
-    assert blocks == [2, 4, 6, 8]  # epochs completed, the progress units of the BC methods
+        train(config, run, progress=interrupt)
+    assert blocks == [0, 2, 4, 6, 8]  # epochs completed, the progress units of the BC methods
     assert not (run.path / "summary.json").exists()
     _train("--method", "bcgmm-t", "--resume", str(run.path))
     assert _rows(run.path) == _rows(tmp_path / "a")
     assert _summary(run.path) == _summary(tmp_path / "a")
     # The training core alone, with the same seed and data, gives the run's network.
+    _, data = prepare(config)
     trainer = fit_trajectory_bc(data.train_contexts, data.expert_weights, config.bc, seed=3)
     assert torch.equal(trainer.net.params, run.load_checkpoint()["trainer"]["params"])
 
 
 def test_missing_weights_is_a_user_error(tmp_path):
     config = resolve_config("planar-reacher", "bc-t", overrides=SMALL[1::2])
-    task, data = _setup_run(config)
+    task, data = prepare(config)
     without = ExperimentData(
         data.train_contexts, data.test_contexts, data.train_ids, data.test_ids, data.expert_trajectories, None
     )
     with pytest.raises(UserError, match="has no ProMP weights") as error:
-        train_bc_trajectory(config, task, without, RunDirectory(tmp_path / "run"))
+        driver.train(TrajectoryBC(config, task, without), RunDirectory(tmp_path / "run"))
     assert "\n" not in str(error.value)
 
 

@@ -15,6 +15,7 @@ from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import load_dataset
 from vigor.evaluation import evaluate_expert
 from vigor.tasks import get_task
+from vigor.tasks.box_pusher.figures import final_pose_figures
 from vigor.tasks.box_pusher.scene import BOX_START
 from vigor.tasks.box_pusher.task import (
     FORWARD_RANGE,
@@ -121,7 +122,7 @@ def test_extra_plots(tmp_path: Path) -> None:
     paths = dataset.trajectories[:2]  # [C=2, K=3, T, 2]: the demonstrations as component means
     metrics = {"distance_to_target": np.array([[0.01, 0.02, 0.03], [0.02, 0.01, 0.03]])}
     evaluation = PolicyEvaluation(metrics, paths, paths[:, :, None])
-    files = TASK.extra_plots(evaluation, dataset.demo_contexts[:2], tmp_path)
+    files = final_pose_figures(TASK, evaluation, dataset.demo_contexts[:2], tmp_path, "test")
     assert [f.name for f in files] == [
         "test_final_poses.png",
         "test_executed_stage.png",

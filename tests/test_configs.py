@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from vigor.config import resolve_config
+from vigor.runner import resolve_config
 from vigor.tasks import TASKS
 
 METHODS = ("vigor", "drex", "bc-t", "bcgmm-t")
@@ -52,5 +52,8 @@ def test_paper_hyperparameters_are_the_defaults(task: str) -> None:
         bc = resolve_config(task, method).bc
         assert (bc.layers, bc.width, bc.num_components, bc.batch_size) == (*table[task], components, 4)
         assert (bc.learning_rate, bc.entropy_weight, bc.epochs, bc.train_mixture_weights) == (
-            3e-4, 1e-3, 30000, False
+            3e-4,
+            1e-3,
+            30000,
+            False,
         )

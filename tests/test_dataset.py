@@ -17,8 +17,9 @@ from vigor.demos.dataset import (
     save_dataset,
     validate_dataset,
 )
-from vigor.demos.original import IMPORTERS, import_original
+from vigor.demos.original import import_original
 from vigor.errors import UserError
+from vigor.tasks import TASKS
 from vigor.tasks.planar_reacher import PlanarReacher
 
 # The shared folder sits beside the repository (../shared); the data must never be copied into the project.
@@ -480,7 +481,7 @@ def test_import_errors_about_folder_task_and_source(task: PlanarReacher, tmp_pat
     class OtherTask(PlanarReacher):
         name = "other-task"
 
-    assert "other-task" not in IMPORTERS
+    assert "other-task" not in TASKS
     with pytest.raises(UserError) as error:
         import_original(tmp_path, OtherTask())
     assert_one_line_error(error, tmp_path, "no importer for task 'other-task'")

@@ -11,8 +11,8 @@ import pytest
 import torch
 from torch import nn
 
-from vigor.config import DiscriminatorConfig
 from vigor.discriminator import DiscriminatorEnsemble, EnsembleDiscriminator, MaskedAdam, interleave_order
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
 
 torch.set_num_threads(1)

@@ -17,8 +17,9 @@ import torch.nn.functional as F
 from typer.testing import CliRunner
 
 from vigor.cli import app
-from vigor.config import DiscriminatorConfig, resolve_config
 from vigor.demos import load_demos
+from vigor.demos.split import split_data
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import (
     RankingRewardEnsemble,
     all_pairs_ranking_loss,
@@ -27,15 +28,15 @@ from vigor.discriminator.ranking import (
     ranking_quality,
 )
 from vigor.errors import UserError
-from vigor.methods import drex
-from vigor.methods.common import split_data
+from vigor.methods import drex, driver
 from vigor.methods.drex import (
+    Drex,
     fit_em_mixtures,
     noise_multipliers,
     noise_ranked_samples,
     ranked_descriptors,
-    train_drex,
 )
+from vigor.runner import resolve_config
 from vigor.runs import RunDirectory
 from vigor.tasks import get_task
 
@@ -271,7 +272,7 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train_drex(config, task, data, run, progress=interrupt)
+        driver.train(Drex(config, task, data), run, progress=interrupt)
     assert not (run.path / "summary.json").exists()
     resume = ["train", "planar-reacher", "--method", "drex", "--resume", str(run.path)]
     resumed = CliRunner().invoke(app, resume)
@@ -292,7 +293,7 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
 
     monkeypatch.setattr(cut, "save_checkpoint", save_then_interrupt)
     with pytest.raises(KeyboardInterrupt):
-        train_drex(config, task, data, cut)
+        driver.train(Drex(config, task, data), cut)
     assert "reward_fit" in cut.load_checkpoint() and not (cut.path / "metrics.csv").exists()
     resumed = CliRunner().invoke(app, [*resume[:-1], str(cut.path)])
     assert resumed.exit_code == 0, resumed.output
@@ -310,7 +311,7 @@ def test_missing_weights_is_a_user_error(tmp_path) -> None:
         split_data(config, task, load_demos("builtin", task), "builtin"), expert_weights=None
     )
     with pytest.raises(UserError, match="ProMP weights") as error:
-        train_drex(config, task, data, RunDirectory(tmp_path / "run"))
+        driver.train(Drex(config, task, data), RunDirectory(tmp_path / "run"))
     assert "\n" not in str(error.value)
 
 

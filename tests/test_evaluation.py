@@ -15,16 +15,16 @@ from vigor.evaluation import (
     split_summary,
 )
 from vigor.policy.gmm import GaussianMixtures
-from vigor.tasks import get_task
+from vigor.tasks import get_task, task_spec
 
 
 def test_best_component_is_per_metric():
     success = np.array([[0.1, 0.9, 0.5], [1.0, 0.0, 0.2]])
     distance = np.array([[0.3, 0.5, 0.1], [0.0, 2.0, 1.0]])
-    np.testing.assert_allclose(best_component(success, "success_rate"), [0.9, 1.0])
-    np.testing.assert_allclose(best_component(distance, "distance_to_boundary"), [0.1, 0.0])
-    np.testing.assert_allclose(sorted_components(success, "success_rate"), [0.95, 0.35, 0.05])
-    np.testing.assert_allclose(sorted_components(distance, "distance_to_boundary"), [0.05, 0.65, 1.25])
+    np.testing.assert_allclose(best_component(success, True), [0.9, 1.0])
+    np.testing.assert_allclose(best_component(distance, False), [0.1, 0.0])
+    np.testing.assert_allclose(sorted_components(success, True), [0.95, 0.35, 0.05])
+    np.testing.assert_allclose(sorted_components(distance, False), [0.05, 0.65, 1.25])
 
 
 def straight_paths(offsets):
@@ -54,7 +54,7 @@ def test_policy_evaluation_of_expert_like_components():
     """Components centred on expert demonstrations succeed; their summary reflects it."""
     task = get_task("planar-reacher")
     contexts = task.sample_contexts(2, np.random.default_rng(0))
-    demos = task.expert(contexts, 3, np.random.default_rng(1))
+    demos = task_spec(task.name).expert(task, contexts, 3, np.random.default_rng(1))
     means = torch.as_tensor(demos.weights)  # [2, 3, 25]: one component per demonstration
     chols = 1e-3 * torch.eye(25, dtype=torch.float64).expand(2, 3, 25, 25).clone()
     evaluation = evaluate_policies(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from vigor.tasks.panda_kinematics import (
+from vigor.tasks.panda_reacher.kinematics import (
     JOINT7_LIMIT,
     JOINT_LIMITS,
     LINK_POINT_NAMES,

@@ -14,8 +14,8 @@ from vigor.cli import app
 from vigor.demos.original import import_original
 from vigor.errors import UserError
 from vigor.tasks import get_task
-from vigor.tasks.panda_kinematics import NUM_LINK_POINTS, START_POSITION, grasp_target, link_origins
 from vigor.tasks.panda_reacher import TARGET_CENTRES, TARGET_RADIUS, PandaReacher
+from vigor.tasks.panda_reacher.kinematics import NUM_LINK_POINTS, START_POSITION, grasp_target, link_origins
 
 
 @pytest.fixture(scope="module")
@@ -189,8 +189,9 @@ def test_short_training_run_writes_a_run_directory(tmp_path):
         app,
         [
             "train", "panda-reacher", "--iterations", "2", "--out", str(out),
-            "--set", "policy.samples_per_component=64", "--set", "evaluation.samples_per_component=8",
-            "--set", "discriminator.max_epochs=3",
+            "--set", "policy.samples_per_component=1300", "--set", "evaluation.samples_per_component=8",
+            "--set", "discriminator.max_epochs=3", "--set", "policy.num_components=2",
+            "--set", "data.num_train_contexts=3", "--set", "data.num_test_contexts=2",
         ],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
@@ -199,6 +200,6 @@ def test_short_training_run_writes_a_run_directory(tmp_path):
     assert summary["expert"]["success_rate"] == 1.0
     for split in ("train", "test"):
         assert 0.0 <= summary[split]["success_rate"] <= 1.0
-        assert len(summary[split]["success_rate_per_component"]) == 5
+        assert len(summary[split]["success_rate_per_component"]) == 2
     for name in ("test_policies.png", "test_target_distances.png", "learning_curves.png"):
         assert (out / "plots" / name).is_file()

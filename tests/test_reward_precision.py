@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from vigor.config import DiscriminatorConfig
 from vigor.discriminator import DiscriminatorEnsemble
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import fit_quadratic_surrogate, more_step
-from vigor.tasks import get_task
+from vigor.tasks import get_task, task_spec
 
 
 def gaussian_kl(mean_a, chol_a, mean_b, chol_b) -> torch.Tensor:
@@ -54,7 +54,7 @@ def test_bfloat16_rewards_give_the_same_more_step(task_name, num_contexts, num_s
     T, D = task.num_steps, task.promp.num_params
     rng = np.random.default_rng(0)
     contexts = task.sample_contexts(num_contexts, rng)
-    demos = task.expert(contexts, 5, rng)
+    demos = task_spec(task_name).expert(task, contexts, 5, rng)
     flat = demos.trajectories.reshape(-1, T, task.promp.num_dof)
     expert = task.descriptors(flat, np.repeat(contexts, 5, 0)).float()
     generator = torch.Generator().manual_seed(0)

@@ -8,9 +8,9 @@ import itertools
 import numpy as np
 import pytest
 
-from vigor.demos.synthetic_panda import MARGIN_RADIUS, MODES, mode_labels, panda_expert
-from vigor.tasks.panda_kinematics import JOINT_LIMITS, START_POSITION, grasp_target
-from vigor.tasks.panda_reacher import TARGET_CENTRES, TARGET_RADIUS, PandaReacher
+from vigor.tasks.panda_reacher import SPEC, TARGET_CENTRES, TARGET_RADIUS, PandaReacher
+from vigor.tasks.panda_reacher.expert import MARGIN_RADIUS, MODES, mode_labels, panda_expert
+from vigor.tasks.panda_reacher.kinematics import JOINT_LIMITS, START_POSITION, grasp_target
 
 NUM_CONTEXTS = 12
 NUM_DEMOS = 10
@@ -155,7 +155,7 @@ def test_deterministic_given_rng(task):
 
 def test_task_expert_uses_it(task):
     contexts = task.sample_contexts(2, np.random.default_rng(1))
-    via_task = task.expert(contexts, 3, np.random.default_rng(5))
+    via_task = SPEC.expert(task, contexts, 3, np.random.default_rng(5))
     direct = panda_expert(task, contexts, 3, np.random.default_rng(5))
     np.testing.assert_array_equal(via_task.weights, direct.weights)
 

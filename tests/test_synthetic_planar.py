@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from vigor.demos.synthetic_planar import MODES, planar_expert
-from vigor.tasks.planar_reacher import PlanarReacher
+from vigor.tasks.planar_reacher import SPEC, PlanarReacher
+from vigor.tasks.planar_reacher.expert import MODES, planar_expert
 
 NUM_CONTEXTS = 20
 NUM_DEMOS = 10
@@ -184,7 +184,7 @@ def test_deterministic_given_rng(task):
 
 def test_task_expert_uses_it(task):
     contexts = task.sample_contexts(2, np.random.default_rng(1))
-    via_task = task.expert(contexts, 4, np.random.default_rng(5))
+    via_task = SPEC.expert(task, contexts, 4, np.random.default_rng(5))
     direct = planar_expert(task, contexts, 4, np.random.default_rng(5))
     np.testing.assert_array_equal(via_task.weights, direct.weights)
     np.testing.assert_array_equal(via_task.trajectories, direct.trajectories)

@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 import torch
 
-from vigor.config import DiscriminatorConfig
 from vigor.discriminator import DiscriminatorEnsemble
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
 from vigor.runtime import flush_denormals
 
@@ -20,8 +20,15 @@ SUBNORMAL = 1e-39  # below float32's smallest normal number, 1.18e-38
 
 def _ensemble(precision: str, seed: int = 0) -> DiscriminatorEnsemble:
     config = DiscriminatorConfig(
-        num_discriminators=3, layers=3, channels=32, kernel_size=7, max_epochs=15, warmup=3, patience=3,
-        training_precision=precision, reward_precision="float32",
+        num_discriminators=3,
+        layers=3,
+        channels=32,
+        kernel_size=7,
+        max_epochs=15,
+        warmup=3,
+        patience=3,
+        training_precision=precision,
+        reward_precision="float32",
     )
     return DiscriminatorEnsemble(config, F_, T, seed, device="cpu")
 
@@ -53,8 +60,9 @@ def test_bfloat16_training_learns_what_float32_learns() -> None:
             assert metrics["accuracy"] > 0.8, (precision, fit, metrics)
         assert all(p.dtype == torch.float32 for p in ensemble.network.parameters())
         assert ensemble.optimizer.exp_avg.dtype == torch.float32
-        held_out = torch.cat([torch.randn(50, T, F_, generator=torch.Generator().manual_seed(99)) + s
-                              for s in (0.0, 0.3, 0.6)])
+        held_out = torch.cat(
+            [torch.randn(50, T, F_, generator=torch.Generator().manual_seed(99)) + s for s in (0.0, 0.3, 0.6)]
+        )
         rewards[precision] = ensemble.reward(held_out)
     # both separate experts (shift 0) from learners (shift 0.6), and agree sample by sample
     for r in rewards.values():

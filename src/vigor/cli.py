@@ -20,9 +20,27 @@ from typing import Annotated  # noqa: E402
 
 import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from vigor.config import apply_overrides  # noqa: E402
+from vigor.demos import save_dataset  # noqa: E402
+from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset  # noqa: E402
+from vigor.demos.dataset import load_dataset  # noqa: E402
+from vigor.demos.original import import_original  # noqa: E402
 from vigor.errors import UserError  # noqa: E402
+from vigor.evaluation import evaluate_expert  # noqa: E402
+from vigor.methods import METHODS  # noqa: E402
+from vigor.methods.driver import build_summary, write_plots  # noqa: E402
+from vigor.plots import plot_demonstrations  # noqa: E402
+from vigor.runner import evaluate_run, packaged_config, read_run_config, resolve_config  # noqa: E402
+from vigor.runner import train as train_run  # noqa: E402
+from vigor.runs import RunDirectory  # noqa: E402
+from vigor.runtime import configure_threads, keep_freed_memory  # noqa: E402
+from vigor.tasks import TASKS, get_task, task_spec  # noqa: E402
+
+TASK_NAMES = ", ".join(TASKS)
+METHOD_NAMES = "|".join(METHODS)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
@@ -45,29 +63,19 @@ def user_errors(command):
 
 
 def _threads() -> None:
-    from vigor.runtime import configure_threads, keep_freed_memory
-
     configure_threads()
     keep_freed_memory()
-
-
-def _setup_run(config):
-    """Task, demonstrations and context split of a config."""
-    from vigor.demos import load_demos
-    from vigor.methods.common import split_data
-    from vigor.tasks import get_task
-
-    task = get_task(config.task, config.descriptor)
-    dataset = load_demos(config.data.demos, task)
-    source = "built-in demonstrations" if config.data.demos == "builtin" else config.data.demos
-    return task, split_data(config, task, dataset, source)
 
 
 @app.command()
 @user_errors
 def train(
-    task: Annotated[str, typer.Argument(help="The task: planar-reacher, panda-reacher, box-pusher.")],
-    method: Annotated[str, typer.Option(help="Learning method.")] = "vigor",
+    task: Annotated[
+        str | None, typer.Argument(help=f"The task: {TASK_NAMES} (not needed with --resume).")
+    ] = None,
+    method: Annotated[
+        str | None, typer.Option(help=f"Learning method: {METHOD_NAMES} (default vigor).")
+    ] = None,
     demos: Annotated[str, typer.Option(help="'builtin' or a dataset .npz file.")] = "builtin",
     config: Annotated[Path | None, typer.Option(help="YAML file with config overrides.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config key: key=value.")] = None,
@@ -81,56 +89,56 @@ def train(
     resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
 ) -> None:
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from vigor.config import resolve_config
-    from vigor.methods import METHODS
-    from vigor.runs import RunDirectory
-
     _threads()
-    if method not in METHODS:
-        raise UserError(f"--method {method!r}: choose from {sorted(METHODS)}")
     if resume is not None:
         run = RunDirectory(resume)
-        resolved = run.read_config()
-        if resolved.task != task or resolved.method != method:
-            raise UserError(f"{resume}: is a {resolved.task}/{resolved.method} run, not {task}/{method}")
+        resolved = read_run_config(run)
+        for name, given, recorded in (("task", task, resolved.task), ("method", method, resolved.method)):
+            if given is not None and given != recorded:
+                raise UserError(f"{resume}: is a {resolved.task}/{resolved.method} run, not {name} {given}")
         if iterations is not None:
-            resolved.iterations = iterations
+            apply_overrides(resolved, {"iterations": iterations}, "--iterations")
     else:
+        if task is None:
+            raise UserError("name the TASK to train on, or --resume a run directory")
+        method = method or "vigor"
         resolved = resolve_config(
-            task,
-            method,
-            config,
-            set_,
-            seed=seed,
-            iterations=iterations,
+            task_spec(task).name, method, config, set_, seed=seed, iterations=iterations,
             data={"demos": demos} if demos != "builtin" else None,
-        )
+        )  # fmt: skip
+        if packaged_config(task, method) is None:
+            console.print(f"note: {task} ships no config for {method}; every section's defaults apply")
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
         if (run.path / "metrics.csv").exists() or (run.path / "checkpoints").exists():
             raise UserError(f"{out}: already holds a run; continue it with --resume or choose another --out")
-    task_, data = _setup_run(resolved)
-    run.write_config(resolved)
-
+    unit = METHODS[resolved.method].progress_unit
     columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
+        TextColumn(unit),
         TimeElapsedColumn(),
         TextColumn("test success {task.fields[success]}"),
     )
-    with Progress(*columns, console=console, transient=False) as bar:
-        job = bar.add_task(f"{method} {task}", total=resolved.iterations, success="-")
+    # the bar starts with the first report, once the run's inputs have been read and checked, so that a
+    # bad input ends in its one error line alone
+    bar = Progress(*columns, console=console, transient=False)
+    jobs = []
 
-        def progress(completed: int, total: int, row: dict[str, float]) -> None:
-            success = row.get("test/success_rate")
-            fields = {"success": f"{success:.2f}"} if success is not None else {}
-            bar.update(job, completed=completed, total=total, **fields)
+    def progress(completed: int, total: int, row: dict[str, float]) -> None:
+        if not jobs:
+            bar.start()
+            jobs.append(bar.add_task(f"{resolved.method} {resolved.task}", total=total, success="-"))
+        success = row.get("test/success_rate")
+        fields = {"success": f"{success:.2f}"} if success is not None else {}
+        bar.update(jobs[0], completed=completed, total=total, **fields)
 
-        summary = METHODS[method](resolved, task_, data, run, resume=resume is not None, progress=progress)
+    try:
+        summary = train_run(resolved, run, resume=resume is not None, progress=progress)
+    finally:
+        bar.stop()
     _print_summary(summary)
     console.print(f"run directory: {run.path}")
 
@@ -138,8 +146,8 @@ def train(
 def _print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['method']} on {summary['task']} (seed {summary['seed']})")
     table.add_column("split")
-    keys = ("success_rate", "distance_to_boundary", "distance_to_target", "distinct_solutions")
-    keys = tuple(k for k in keys if any(k in summary.get(split, {}) for split in ("train", "test")))
+    headline = ("success_rate", *get_task(summary["task"]).headline_metrics, "distinct_solutions")
+    keys = tuple(k for k in headline if any(k in summary.get(split, {}) for split in ("train", "test")))
     for key in keys:
         table.add_column(key)
     for split in ("train", "test", "expert"):
@@ -149,26 +157,6 @@ def _print_summary(summary: dict) -> None:
     Console().print(table)
 
 
-def _final_evaluation(run_dir: Path, samples: int | None = None):
-    """Run directory, config, task, data and the evaluation of the final policies of a finished run."""
-    from vigor.methods.common import evaluate_splits
-    from vigor.methods.vigor import final_policies
-    from vigor.runs import RunDirectory
-
-    _threads()
-    run = RunDirectory(run_dir)
-    config = run.read_config()
-    if samples is not None:
-        config.evaluation.samples_per_component = samples
-    task, data = _setup_run(config)
-    try:
-        policies = final_policies(run)
-    except FileNotFoundError:
-        raise UserError(f"{run_dir}: no checkpoint with policies") from None
-    _, splits = evaluate_splits(config, task, policies, data, config.iterations - 1)
-    return run, config, task, data, splits
-
-
 @app.command()
 @user_errors
 def evaluate(
@@ -176,9 +164,8 @@ def evaluate(
     samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
 ) -> None:
     """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
-    from vigor.methods.common import build_summary
-
-    _, config, task, data, splits = _final_evaluation(run_dir, samples)
+    _threads()
+    config, task, data, splits = evaluate_run(RunDirectory(run_dir), samples)
     _print_summary(build_summary(config, task, data, splits))
 
 
@@ -186,9 +173,9 @@ def evaluate(
 @user_errors
 def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Redraw the plots of a run from its last checkpoint into RUN_DIR/plots."""
-    from vigor.methods.common import write_plots
-
-    run, config, task, data, splits = _final_evaluation(run_dir)
+    _threads()
+    run = RunDirectory(run_dir)
+    config, task, data, splits = evaluate_run(run)
     write_plots(run, config, task, data, splits)
     console.print(f"plots written to {run.plots}")
 
@@ -196,7 +183,7 @@ def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> N
 @demos_app.command("generate")
 @user_errors
 def demos_generate(
-    task: Annotated[str, typer.Argument(help="planar-reacher, panda-reacher, box-pusher")],
+    task: Annotated[str, typer.Argument(help=f"The task: {TASK_NAMES}.")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
     contexts: Annotated[
         int | None, typer.Option(help="Number of contexts (default: the built-in dataset's).")
@@ -206,13 +193,9 @@ def demos_generate(
     seed: Annotated[int | None, typer.Option(help="Seed (default: the built-in dataset's).")] = None,
 ) -> None:
     """Generate synthetic expert demonstrations for TASK (the built-in dataset with the defaults)."""
-    from vigor.demos import save_dataset
-    from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset
-    from vigor.tasks import get_task
-
     _threads()
     task_ = get_task(task)
-    layout = task_.builtin_layout
+    layout = task_spec(task).builtin.layout
     contexts = layout[0] if contexts is None else contexts
     demo_contexts = layout[1] if demo_contexts is None else demo_contexts
     demos = layout[2] if demos is None else demos
@@ -227,19 +210,13 @@ def demos_generate(
 @user_errors
 def demos_import_original(
     directory: Annotated[Path, typer.Argument(help="The original repository's data folder of the task.")],
-    task: Annotated[str, typer.Option(help="planar-reacher, panda-reacher")],
+    task: Annotated[str, typer.Option(help="The task whose original data the folder holds.")],
     out: Annotated[Path, typer.Option(help="Dataset file to write (.npz).")],
     source: Annotated[
         str, typer.Option(help="'promp' (ProMP fits) or 'raw' (raw demonstrations).")
     ] = "promp",
 ) -> None:
     """Import the original VIGOR data layout (promp_fits/, raw_demonstrations/) into a dataset file."""
-    from vigor.demos import save_dataset
-    from vigor.demos.original import import_original
-    from vigor.tasks import get_task
-
-    if source not in ("promp", "raw"):
-        raise UserError(f"--source {source!r}: choose 'promp' or 'raw'")
     dataset = import_original(directory, get_task(task), source)
     save_dataset(dataset, out)
     C, N = dataset.trajectories.shape[:2]
@@ -255,11 +232,6 @@ def demos_show(
     ] = None,
 ) -> None:
     """Summarise a dataset (shapes, expert metrics, versatility) and plot its demonstrations."""
-    from vigor.demos.dataset import load_dataset
-    from vigor.evaluation import evaluate_expert
-    from vigor.plots import plot_demonstrations
-    from vigor.tasks import get_task
-
     _threads()
     dataset = load_dataset(file)
     task = get_task(dataset.task)
@@ -280,7 +252,8 @@ def demos_show(
     plot_file = plot_file or file.with_suffix(".png")
     flat = dataset.trajectories.reshape(-1, *dataset.trajectories.shape[2:])
     paths = task.end_effector_path(flat).numpy().reshape(*dataset.trajectories.shape[:2], task.num_steps, -1)
-    plot_demonstrations(task, paths, contexts, plot_file, title=f"{dataset.task}: {dataset.source}")
+    spec = task_spec(dataset.task)
+    plot_demonstrations(spec, task, paths, contexts, plot_file, title=f"{dataset.task}: {dataset.source}")
     console.print(f"plot: {plot_file}")
 
 

@@ -1,24 +1,72 @@
-"""Typed run configuration: dataclasses, loaded from YAML, overridable with ``--set key=value``.
+"""Typed settings: dataclass sections with declared ranges and choices, read from YAML and ``--set``.
 
-Resolution order (later wins): the dataclass defaults, the packaged experiment file for the task and method
-(``vigor/experiments/configs/<task>_<method>.yaml``, the paper's tables), a user ``--config`` file, the
-``--set`` overrides, and the explicit CLI flags (``--seed``, ``--iterations``). The resolved config is saved
-as ``config.yaml`` in every run directory.
+A run's :class:`Config` holds what every run has (task, method, seed, iterations, descriptor, ``data``,
+``evaluation``) plus the *sections of its method*: VIGOR carries ``policy`` and ``discriminator``,
+EM+D-REX also ``drex``, the trajectory BC methods ``bc``. Each section is a dataclass defined next to the
+code it configures (``vigor.policy.config``, ``vigor.discriminator.config``, a method's own module), so
+nothing here knows any method.
+
+Every field is checked whenever a value is set, against its annotation:
+
+* ``Annotated[int, Range(1, 64)]``: an integer within ``[1, 64]`` (``None`` leaves a side open);
+* ``Annotated[float, Range(0, 1, low_open=True)]``: a finite float in ``(0, 1]``;
+* ``Literal["cnn", "mlp", "lstm"]``: one of the choices;
+* ``bool``, ``str``: that type.
+
+Non-finite floats are never valid. A section may add checks between its fields in a ``check(where)``
+method. Every failure is a :class:`~vigor.errors.UserError` naming the source and the key, so the CLI
+prints one line before any work starts.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import yaml
 
 from vigor.errors import UserError
+
+#: Largest config file read (bytes) and longest value quoted in an error message (characters).
+MAX_CONFIG_BYTES = 1_000_000
+MAX_QUOTED = 60
+
+
+@dataclass(frozen=True)
+class Range:
+    """The valid interval of a numeric setting (``None``: unbounded on that side)."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False  #: exclude ``low`` itself
+
+    def __contains__(self, value: float) -> bool:
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return False
+        return self.high is None or value <= self.high
+
+    def describe(self) -> str:
+        low = "-inf" if self.low is None else f"{self.low:g}"
+        high = "inf" if self.high is None else f"{self.high:g}"
+        opening = "(" if self.low_open or self.low is None else "["
+        closing = "]" if self.high is not None else ")"
+        return f"{opening}{low}, {high}{closing}"
+
+
+def quote(value: Any) -> str:
+    """``repr(value)``, cut to :data:`MAX_QUOTED` characters (a message never prints a huge value)."""
+    text = repr(value)
+    return text if len(text) <= MAX_QUOTED else text[: MAX_QUOTED - 3] + "..."
+
+
+# ------------------------------------------------------------------------------------------ core sections
+Positive = Annotated[int, Range(1)]
+Count = Annotated[int, Range(0)]
 
 
 @dataclass
@@ -26,183 +74,212 @@ class DataConfig:
     """Which demonstrations and contexts a run uses."""
 
     demos: str = "builtin"  #: ``builtin`` (synthetic expert) or the path of a dataset ``.npz``
-    num_train_contexts: int = 6
-    num_test_contexts: int = 6
-    demos_per_context: int = 5
+    num_train_contexts: Annotated[int, Range(1, 10_000)] = 6
+    num_test_contexts: Annotated[int, Range(1, 10_000)] = 6
+    demos_per_context: Annotated[int, Range(1, 10_000)] = 5
     #: ``promp``: expert descriptors from the ProMP fits (``weights``); ``raw``: from the demonstrated
     #: ``trajectories`` themselves (the paper's "Raw" ablation).
-    demonstrations: str = "promp"
-
-
-@dataclass
-class PolicyConfig:
-    """Per-context Gaussian mixtures over ProMP weights and their VIPS/MORE updates."""
-
-    num_components: int = 5
-    samples_per_component: int = 512
-    kl_bound: float = 0.2
-    init_mean_std: float = 1.0  #: initial means ~ N(0, init_mean_std^2 I)
-    init_covariance: float = 1.0  #: initial covariances init_covariance * I
-
-
-@dataclass
-class DiscriminatorConfig:
-    """The ensemble of discriminators (paper Table 2) and how it is trained."""
-
-    architecture: str = "cnn"  #: ``cnn`` (1d-CNN), ``mlp`` (shared per-step MLP) or ``lstm``
-    num_discriminators: int = 5
-    layers: int = 2
-    channels: int = 32  #: CNN channels, MLP width, LSTM hidden size
-    kernel_size: int = 5
-    dropout: float = 0.2
-    batch_norm: bool = False
-    loss: str = (
-        "stepwise"  #: ``stepwise`` BCE on every step's logit or ``trajectory`` BCE on the summed logit
-    )
-    learning_rate: float = 3e-4
-    batch_size: int = 64
-    max_epochs: int = 50
-    patience: int = 10
-    warmup: int = 10
-    validation_split: float = 0.1
-    #: samples per chunk when the ensemble scores policy samples (speed only, results unchanged)
-    chunk_size: int = 512
-    #: precision of the reward pass over all policy samples: ``auto`` (bfloat16 on CPUs with AMX, else
-    #: float32), ``float32`` or ``bfloat16``
-    reward_precision: str = "auto"
-    #: precision of the training passes, same choices: ``bfloat16`` is mixed precision (float32 weights,
-    #: Adam and loss; bfloat16 convolutions via autocast), worth it for the large Box Pusher networks
-    training_precision: str = "float32"
+    demonstrations: Literal["promp", "raw"] = "promp"
 
 
 @dataclass
 class EvaluationConfig:
-    samples_per_component: int = 100
-    every: int = 1  #: evaluate the policies every this many iterations (and always after the last)
-
-
-@dataclass
-class DrexConfig:
-    """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
-    reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
-    ``reward_alpha * R(O) - log q(w)``."""
-
-    em_components: int = 3  #: EM mixture components per training context
-    base_noise: float = 0.3  #: covariance multiplier of the lowest noise level
-    noise_levels: int = 5  #: levels with multipliers linspace(1, max_noise_multiplier, noise_levels)
-    max_noise_multiplier: float = 5.0
-    num_samples: int = 8192  #: ranked samples in total, spread over levels and training contexts
-    reward_alpha: float = 100.0  #: scale of the learned return in the policy objective
-
-
-@dataclass
-class TrajectoryBCConfig:
-    """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
-    over ProMP weights."""
-
-    layers: int = 4
-    width: int = 256
-    num_components: int = 1  #: 1 for BC(T); mixture components for BC-GMM(T)
-    train_mixture_weights: bool = False  #: BC-GMM(T): learn the categorical weights (else uniform)
-    learning_rate: float = 3e-4
-    batch_size: int = 4
-    entropy_weight: float = 1e-3
-    epochs: int = 30000  #: passes over the demonstrations (upper bound with early stopping)
-    patience: int = 0  #: epochs without a better training loss before stopping (0: never stop early)
+    samples_per_component: Annotated[int, Range(1, 100_000)] = 100
+    #: evaluate the policies every this many iterations (and always after the last)
+    every: Annotated[int, Range(1)] = 1
 
 
 @dataclass
 class Config:
-    """A whole run. ``descriptor`` selects the task's descriptor variant (``geometric`` by default)."""
+    """A whole run: the settings every run has and, in ``sections``, those of its method.
+
+    A method's sections read as attributes: ``config.policy``, ``config.discriminator``, ``config.drex``.
+    """
 
     task: str = "planar-reacher"
     method: str = "vigor"
-    seed: int = 0
-    iterations: int = 301
+    seed: Annotated[int, Range(0, 2**32 - 1)] = 0
+    iterations: Annotated[int, Range(1, 1_000_000)] = 301
     descriptor: str = "geometric"
     data: DataConfig = field(default_factory=DataConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
-    discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
-    drex: DrexConfig = field(default_factory=DrexConfig)
-    bc: TrajectoryBCConfig = field(default_factory=TrajectoryBCConfig)
+    #: the method's sections by name (``policy``, ``discriminator``, ...), each a dataclass
+    sections: dict[str, Any] = field(default_factory=dict)
+
+    def __getattr__(self, name: str) -> Any:
+        sections = self.__dict__.get("sections", {})
+        if name in sections:
+            return sections[name]
+        raise AttributeError(
+            f"{type(self).__name__} of method {self.__dict__.get('method')!r} has no {name!r}"
+        )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The config as plain values, the method's sections at the top level (``config.yaml``)."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "sections"}
+        values = {k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in values.items()}
+        return {**values, **{name: dataclasses.asdict(section) for name, section in self.sections.items()}}
 
 
-def _field_types(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
-
-
-def _coerce(value: Any, target: Any, key: str, source: str) -> Any:
-    """Check ``value`` against the annotation ``target``; ints are accepted for floats."""
-    origin = typing.get_origin(target)
+# ------------------------------------------------------------------------------------------ checking
+def _check_value(value: Any, annotation: Any, key: str, source: str) -> Any:
+    """``value`` checked against ``annotation`` (module docstring); ints are accepted for floats."""
+    bounds = None
+    if typing.get_origin(annotation) is Annotated:
+        annotation, *extras = typing.get_args(annotation)
+        bounds = next((extra for extra in extras if isinstance(extra, Range)), None)
+    origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(target)
+        options = typing.get_args(annotation)
         if value is None and type(None) in options:
             return None
-        target = next(t for t in options if t is not type(None))
-    if target is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if target is float and isinstance(value, str):
+        annotation = next(t for t in options if t is not type(None))
+        origin = typing.get_origin(annotation)
+    if origin is Literal:
+        choices = typing.get_args(annotation)
+        if not isinstance(value, str) or value not in choices:
+            raise UserError(f"{source}: {key}={quote(value)}: choose from {list(choices)}")
+        return value
+    if annotation is float and isinstance(value, str):
         try:
-            return float(value)
+            value = float(value)
         except ValueError:
             pass
-    if (
-        isinstance(target, type)
-        and not isinstance(value, target)
-        or (target is int and isinstance(value, bool))
-    ):
-        raise UserError(f"{source}: {key} must be {target.__name__}, got {value!r}")
+    if annotation is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    wrong_type = not isinstance(value, annotation) or (annotation in (int, float) and isinstance(value, bool))
+    if isinstance(annotation, type) and wrong_type:
+        raise UserError(f"{source}: {key} must be {annotation.__name__}, got {quote(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UserError(f"{source}: {key}={quote(value)}: must be a finite number")
+    if bounds is not None and value not in bounds:
+        raise UserError(f"{source}: {key}={quote(value)}: must be in {bounds.describe()}")
     return value
 
 
-def apply_overrides(config: Any, values: dict[str, Any], source: str, prefix: str = "") -> None:
-    """Recursively set fields of a config dataclass from a (nested) dict; unknown keys are errors."""
-    types_ = _field_types(type(config))
+def apply_overrides(section: Any, values: dict[str, Any], source: str, prefix: str = "") -> None:
+    """Set fields of a config dataclass from a (nested) mapping, checking each; unknown keys are errors.
+
+    For a :class:`Config`, the method's sections are reached by their names like any other field.
+    """
+    hints = typing.get_type_hints(type(section), include_extras=True)
+    sections = section.sections if isinstance(section, Config) else {}
     for key, value in values.items():
         name = f"{prefix}{key}"
-        if key not in types_:
-            raise UserError(f"{source}: unknown config key {name!r}")
-        current = getattr(config, key)
+        if not isinstance(key, str) or key == "sections" or (key not in hints and key not in sections):
+            raise UserError(f"{source}: unknown config key {quote(name)}")
+        current = sections[key] if key in sections else getattr(section, key)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                raise UserError(f"{source}: {name} must be a mapping")
+                raise UserError(f"{source}: {name} must be a mapping, got {quote(value)}")
             apply_overrides(current, value, source, prefix=f"{name}.")
         else:
-            setattr(config, key, _coerce(value, types_[key], name, source))
+            setattr(section, key, _check_value(value, hints[key], name, source))
 
 
+def check_sections(config: Config, source: str) -> None:
+    """Run every section's own ``check(where)`` (constraints between fields)."""
+    for name, section in (("data", config.data), ("evaluation", config.evaluation), *config.sections.items()):
+        check = getattr(section, "check", None)
+        if check is not None:
+            check(f"{source}: {name}")
+
+
+def settings_table(config: Config) -> list[tuple[str, str, str]]:
+    """``(key, type, valid values)`` of every setting of ``config`` (for the docs and the fuzz tests)."""
+    rows: list[tuple[str, str, str]] = []
+
+    def walk(section: Any, prefix: str) -> None:
+        hints = typing.get_type_hints(type(section), include_extras=True)
+        for f in dataclasses.fields(section):
+            if f.name == "sections":
+                continue
+            value = getattr(section, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+                continue
+            annotation, bounds = hints[f.name], None
+            if typing.get_origin(annotation) is Annotated:
+                annotation, *extras = typing.get_args(annotation)
+                bounds = next((e for e in extras if isinstance(e, Range)), None)
+            if typing.get_origin(annotation) is Literal:
+                rows.append((prefix + f.name, "choice", ", ".join(typing.get_args(annotation))))
+            else:
+                kind = getattr(annotation, "__name__", str(annotation))
+                rows.append((prefix + f.name, kind, bounds.describe() if bounds else "any"))
+
+    walk(config, "")
+    for name, section in config.sections.items():
+        walk(section, f"{name}.")
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ reading
 def parse_set(assignments: list[str]) -> dict[str, Any]:
     """Turn ``["a.b=1", "c=x"]`` into ``{"a": {"b": 1}, "c": "x"}`` (values parsed as YAML scalars)."""
     nested: dict[str, Any] = {}
     for assignment in assignments:
         if "=" not in assignment:
-            raise UserError(f"--set {assignment!r}: expected key=value")
+            raise UserError(f"--set {quote(assignment)}: expected key=value")
         key, raw = assignment.split("=", 1)
-        try:
-            value = yaml.safe_load(raw) if raw != "" else ""
-        except yaml.YAMLError as error:
-            raise UserError(
-                f"--set {assignment!r}: cannot parse value ({error.__class__.__name__})"
-            ) from None
-        node = nested
         parts = key.strip().split(".")
+        if not all(parts):
+            raise UserError(f"--set {quote(assignment)}: empty key")
+        value = _safe_yaml(raw, f"--set {quote(assignment)}") if raw != "" else ""
+        if isinstance(value, (dict, list)):
+            raise UserError(
+                f"--set {quote(assignment)}: expected a single value, not a {type(value).__name__}"
+            )
+        node = nested
         for part in parts[:-1]:
-            node = node.setdefault(part, {})
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise UserError(f"--set {quote(assignment)}: {part} is also set to a value")
+            node = child
+        if isinstance(node.get(parts[-1]), dict):
+            raise UserError(f"--set {quote(assignment)}: {key} is a section, not a value")
         node[parts[-1]] = value
     return nested
 
 
+class _BoundedLoader(yaml.SafeLoader):
+    """A safe loader that refuses aliases: a config never needs them, and nested aliases expand
+    exponentially (the "billion laughs")."""
+
+    def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed", event.start_mark)
+        return super().compose_node(parent, index)
+
+
+def _safe_yaml(text: str, where: str) -> Any:
+    try:
+        return yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as error:
+        first = str(error).splitlines()[0] if str(error) else error.__class__.__name__
+        raise UserError(f"{where}: not valid YAML ({first[: MAX_QUOTED * 2]})") from None
+    except (RecursionError, ValueError, TypeError) as error:
+        raise UserError(f"{where}: not valid YAML ({error.__class__.__name__})") from None
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
+    """A YAML mapping from ``path``: at most :data:`MAX_CONFIG_BYTES`, UTF-8, no aliases."""
+    path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: config file not found")
     try:
-        values = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise UserError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
+        with path.open("rb") as handle:
+            raw = handle.read(MAX_CONFIG_BYTES + 1)
+    except OSError as error:
+        raise UserError(f"{path}: cannot read ({error.strerror})") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise UserError(f"{path}: larger than {MAX_CONFIG_BYTES} bytes, not a config file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise UserError(f"{path}: not UTF-8 text (byte {error.start})") from None
+    values = _safe_yaml(text, str(path))
     if values is None:
         return {}
     if not isinstance(values, dict):
@@ -210,35 +287,22 @@ def read_yaml(path: Path) -> dict[str, Any]:
     return values
 
 
-def packaged_defaults(task: str, method: str) -> dict[str, Any]:
-    """The experiment file shipped for ``task`` x ``method`` (empty when there is none)."""
-    file = resources.files("vigor.experiments") / "configs" / f"{task}_{method}.yaml"
-    if not file.is_file():
-        return {}
-    return yaml.safe_load(file.read_text()) or {}
-
-
-def resolve_config(
+def build_config(
     task: str,
-    method: str = "vigor",
-    config_file: Path | None = None,
-    overrides: list[str] | None = None,
-    **flags: Any,
+    method: str,
+    sections: dict[str, type],
+    layers: list[tuple[dict[str, Any], str]],
 ) -> Config:
-    """Build the resolved config of a run (see the module docstring for the order)."""
-    config = Config(task=task, method=method)
-    apply_overrides(config, packaged_defaults(task, method), f"packaged {task}_{method}.yaml")
-    if config_file is not None:
-        apply_overrides(config, read_yaml(Path(config_file)), str(config_file))
-    apply_overrides(config, parse_set(overrides or []), "--set")
-    apply_overrides(config, {k: v for k, v in flags.items() if v is not None}, "command line")
-    config.task, config.method = task, method
-    return config
-
-
-def config_from_dict(values: dict[str, Any], source: str) -> Config:
-    """Rebuild a :class:`Config` from a saved ``config.yaml`` (version metadata is ignored)."""
-    values = {k: v for k, v in values.items() if k != "vigor_version"}
-    config = Config()
-    apply_overrides(config, values, source)
+    """A config of ``task`` x ``method`` with fresh ``sections``, then each ``(values, source)`` layer
+    applied in order (later wins); ``task`` and ``method`` themselves cannot be overridden."""
+    config = Config(task=task, method=method, sections={name: cls() for name, cls in sections.items()})
+    for values, source in layers:
+        for key in ("task", "method"):
+            if key in values and values[key] != getattr(config, key):
+                raise UserError(
+                    f"{source}: {key}={quote(values[key])} cannot change the run's {key} "
+                    f"({getattr(config, key)}); "
+                    f"use {'the TASK argument' if key == 'task' else '--method'}"
+                )
+        apply_overrides(config, {k: v for k, v in values.items() if k not in ("task", "method")}, source)
     return config

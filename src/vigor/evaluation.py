@@ -1,8 +1,9 @@
 """Evaluation of mixture policies and of expert demonstrations, per DESIGN.md's conventions.
 
 Per component, draw the task's number of evaluation samples, roll them out and average each metric; the
-"best component" is chosen per metric and per context (highest success, lowest distance), then averaged
-over contexts, which is what the paper reports. Versatility (``distinct_solutions``, ours) counts per
+"best component" is chosen per metric and per context (the largest value for the task's
+``higher_is_better`` metrics such as the success rate, the smallest for distances and penalties), then
+averaged over contexts, which is what the paper reports. Versatility (``distinct_solutions``, ours) counts per
 context the largest set of components that succeed at least half the time and whose mean end-effector
 paths differ pairwise by more than the task's threshold.
 
@@ -17,11 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from vigor.demos.split import ExperimentData
 from vigor.policy.gmm import GaussianMixtures
 from vigor.tasks.base import Task
-
-#: Metrics where a larger value is better; every other metric is a distance or penalty.
-HIGHER_IS_BETTER = frozenset({"success_rate", "total_reward"})
 
 
 @dataclass
@@ -57,15 +56,15 @@ def evaluate_policies(
     return PolicyEvaluation(component_metrics, paths.mean(axis=2), paths)
 
 
-def best_component(values: np.ndarray, metric: str) -> np.ndarray:
+def best_component(values: np.ndarray, higher_is_better: bool) -> np.ndarray:
     """Per context, the best component's value, ``[C]`` from ``[C, K]``."""
-    return values.max(axis=1) if metric in HIGHER_IS_BETTER else values.min(axis=1)
+    return values.max(axis=1) if higher_is_better else values.min(axis=1)
 
 
-def sorted_components(values: np.ndarray, metric: str) -> np.ndarray:
+def sorted_components(values: np.ndarray, higher_is_better: bool) -> np.ndarray:
     """Each context's components sorted best first, averaged over contexts: ``[K]``."""
     ordered = np.sort(values, axis=1)
-    if metric in HIGHER_IS_BETTER:
+    if higher_is_better:
         ordered = ordered[:, ::-1]
     return ordered.mean(axis=0)
 
@@ -105,11 +104,10 @@ def split_summary(task: Task, evaluation: PolicyEvaluation) -> dict[str, object]
     """The ``summary.json`` entry of one split (see DESIGN.md)."""
     metrics = evaluation.component_metrics
     summary: dict[str, object] = {
-        name: float(best_component(values, name).mean()) for name, values in metrics.items()
+        name: float(best_component(values, name in task.higher_is_better).mean())
+        for name, values in metrics.items()
     }
-    summary["success_rate_per_component"] = sorted_components(
-        metrics["success_rate"], "success_rate"
-    ).tolist()
+    summary["success_rate_per_component"] = sorted_components(metrics["success_rate"], True).tolist()
     summary["distinct_solutions"] = distinct_solutions(
         metrics["success_rate"], evaluation.mean_paths, task.versatility_threshold
     )
@@ -142,3 +140,35 @@ def evaluate_expert(task: Task, trajectories: np.ndarray, contexts: np.ndarray) 
         metrics["success_rate"], paths, task.versatility_threshold
     )
     return result
+
+
+def evaluation_generator(seed: int, iteration: int) -> torch.Generator:
+    """A generator for the evaluation of one iteration, independent of how often evaluation runs (so the
+    evaluation schedule never changes the training)."""
+    state = np.random.SeedSequence([seed, iteration, 0xE7A1]).generate_state(1)[0]
+    return torch.Generator().manual_seed(int(state))
+
+
+def evaluate_splits(
+    task: Task, policies: GaussianMixtures, data: ExperimentData, num_samples: int, seed: int, iteration: int
+) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+    """Evaluate the train and test policies (``policies`` holds the train contexts first, then the test
+    ones) with ``num_samples`` samples per component, drawn from the generator of ``(seed, iteration)``.
+
+    Returns:
+        The ``metrics.csv`` columns (``train/...``, ``test/...``) and the evaluation of each split.
+    """
+    evaluation = evaluate_policies(
+        task, policies, data.contexts, num_samples, evaluation_generator(seed, iteration)
+    )
+    Ct = len(data.train_contexts)
+    row: dict[str, float] = {}
+    splits = {}
+    for split, part in (("train", slice(0, Ct)), ("test", slice(Ct, None))):
+        splits[split] = PolicyEvaluation(
+            {k: v[part] for k, v in evaluation.component_metrics.items()},
+            evaluation.mean_paths[part],
+            evaluation.sample_paths[part],
+        )
+        row.update(split_row(split, task, splits[split]))
+    return row, splits

@@ -19,7 +19,7 @@ import torch
 import yaml
 
 from vigor import __version__
-from vigor.config import Config, config_from_dict, read_yaml
+from vigor.config import Config, read_yaml
 from vigor.errors import UserError
 
 CHECKPOINT = "state.pt"
@@ -45,11 +45,16 @@ class RunDirectory:
         values = {"vigor_version": __version__, **config.to_dict()}
         (self.path / "config.yaml").write_text(yaml.safe_dump(values, sort_keys=False))
 
-    def read_config(self) -> Config:
+    def read_config_values(self) -> dict[str, Any]:
+        """The values of ``config.yaml`` (``vigor.runner.read_run_config`` builds the config)."""
         file = self.path / "config.yaml"
         if not file.is_file():
             raise UserError(f"{file}: not found (is {self.path} a run directory?)")
-        return config_from_dict(read_yaml(file), str(file))
+        return read_yaml(file)
+
+    def damaged(self, name: str, problem: str) -> UserError:
+        """The one-line error for a damaged or inconsistent file ``name`` of this run."""
+        return UserError(f"{self.path / name}: {problem}")
 
     # ------------------------------------------------------------------ tables
     def append_row(self, name: str, row: dict[str, Any]) -> None:

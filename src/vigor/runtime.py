@@ -1,10 +1,10 @@
-"""Settings for fast training on CPU: one torch thread, a malloc that keeps memory, no subnormal floats.
+"""Process settings and small run utilities: one torch thread, a malloc that keeps memory, no subnormal
+floats while training, seeding, and the per-phase timer of an iteration.
 
 glibc returns every freed block above 128 KiB to the operating system and maps it anew on the next
 allocation, so each iteration's large temporaries (30,720 x 30 descriptors, 60 x 512 x 351 surrogate
 features) cost tens of thousands of page faults. Raising the mmap and trim thresholds keeps those
-blocks in the heap: measured 6 % faster per planar iteration (BENCHMARKS.md). Elsewhere (musl, macOS,
-Windows) nothing is changed.
+blocks in the heap (BENCHMARKS.md measures the gain). Elsewhere (musl, macOS, Windows) nothing is changed.
 """
 
 from __future__ import annotations
@@ -14,7 +14,11 @@ import ctypes
 import ctypes.util
 import os
 import sys
+import time
+from collections import defaultdict
 from collections.abc import Iterator
+
+import torch
 
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
 
@@ -34,8 +38,6 @@ def keep_freed_memory() -> bool:
 
 def configure_threads() -> None:
     """One torch intra-op thread unless ``OMP_NUM_THREADS`` says otherwise (see docs/decisions.md)."""
-    import torch
-
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
 
 
@@ -44,16 +46,35 @@ def flush_denormals() -> Iterator[None]:
     """Flush subnormal floats to zero while the block runs (on this thread; torch's default afterwards).
 
     Late in training the gradients and Adam moments of a well-separating network underflow into subnormal
-    floats, which the CPU handles in slow microcode: a Box Pusher discriminator fit took 39 s instead of
-    11 s (BENCHMARKS.md). Flushing changes values only
-    below 1.2e-38, i.e. nothing a float32 result could show. The flag is per thread, so it is set around
-    the training loops only (never around the MuJoCo rollouts of other threads).
+    floats, which the CPU handles in slow microcode (BENCHMARKS.md measures the cost). Flushing changes
+    values only below 1.2e-38, i.e. nothing a float32 result could show. The flag is per thread, so it is
+    set around the training loops only (never around the MuJoCo rollouts of other threads).
     """
-    import torch
-
     flushing = torch.set_flush_denormal(True)
     try:
         yield
     finally:
         if flushing:
             torch.set_flush_denormal(False)
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    """Seed torch's global generator (network initialisation, dropout) and return a generator for the
+    policy samples, seeded with ``seed`` too."""
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+class PhaseTimer:
+    """Accumulates wall time per named phase of an iteration: ``with timer("reward"): ...``."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[phase] += time.perf_counter() - start

@@ -1,22 +1,19 @@
-"""Built-in synthetic demonstrations: a dataset made on the fly from a task's synthetic expert, so that
-``vigor train TASK`` runs with no files. It mirrors the human data's layout (planar: 200 contexts, the
-first 12 with 10 demonstrations each) and is the same for every run: it is drawn from a fixed seed,
-independent of the run's seed (which only chooses the train/test split). Each task's
-``builtin_layout`` gives the numbers of contexts and demonstrations.
+"""Built-in synthetic demonstrations: the dataset ``--demos builtin`` stands for, so that ``vigor train
+TASK`` runs with no files.
 
-Tasks whose expert is slow (the Box Pusher's searches on the simulator) ship the built-in dataset as a
-file: a task attribute ``packaged_dataset`` names it in ``vigor/assets``, and ``builtin_dataset(task)``
-with no counts given loads it (restricted to the first ``task.builtin_demo_contexts`` demonstration
-contexts when the task sets that) instead of generating; explicit counts or seed (what
-``vigor demos generate`` passes) generate anew. A task may also replace the default generation (its
-``sample_contexts`` then ``expert``) with a method ``builtin_contexts_and_demos(num_contexts,
-num_demo_contexts, demos_per_context, rng) -> (contexts, ExpertDemonstrations)``."""
+It is described by the task spec's :class:`~vigor.tasks.base.BuiltinData`: generated from the task's
+synthetic expert with a fixed seed (independent of the run's seed, which only chooses the train/test
+split), mirroring the original data's layout (planar: 200 contexts, the first 12 with 10 demonstrations
+each), or, for tasks whose expert is slow, loaded from the file the task ships. Explicit counts or another
+seed (what ``vigor demos generate`` passes) always generate anew.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from vigor.demos.dataset import DemoDataset, load_dataset
+from vigor.tasks import task_spec
 from vigor.tasks.base import Task
 
 BUILTIN_SEED = 20221214
@@ -32,25 +29,25 @@ def builtin_dataset(
     seed: int = BUILTIN_SEED,
 ) -> DemoDataset:
     """Contexts ``[num_contexts, c]`` and synthetic demonstrations for the first ``num_demo_contexts``
-    (each count defaults to the task's ``builtin_layout``); the packaged file when the task has one and
+    (each count defaults to the spec's ``builtin.layout``); the packaged file when the task ships one and
     no count or seed is given (module docstring)."""
-    packaged = getattr(task, "packaged_dataset", None)
-    if packaged is not None and (num_contexts, num_demo_contexts, demos_per_context) == (None,) * 3:
-        if seed == BUILTIN_SEED:
-            return _packaged(task, packaged)
-    default_contexts, default_demo_contexts, default_demos = task.builtin_layout
-    num_contexts = default_contexts if num_contexts is None else num_contexts
-    num_demo_contexts = default_demo_contexts if num_demo_contexts is None else num_demo_contexts
-    demos_per_context = default_demos if demos_per_context is None else demos_per_context
+    builtin = task_spec(task.name).builtin
+    counts = (num_contexts, num_demo_contexts, demos_per_context)
+    if builtin.packaged is not None and counts == (None, None, None) and seed == BUILTIN_SEED:
+        return _packaged(task)
+    num_contexts, num_demo_contexts, demos_per_context = (
+        default if given is None else given for given, default in zip(counts, builtin.layout, strict=True)
+    )
     key = (task.name, task.descriptor, num_contexts, num_demo_contexts, demos_per_context, seed)
     if key not in _cache:
         rng = np.random.default_rng(seed)
-        generate = getattr(task, "builtin_contexts_and_demos", None)
-        if generate is not None:
-            contexts, demos = generate(num_contexts, num_demo_contexts, demos_per_context, rng)
+        if builtin.contexts_and_demos is not None:
+            contexts, demos = builtin.contexts_and_demos(
+                task, num_contexts, num_demo_contexts, demos_per_context, rng
+            )
         else:
             contexts = task.sample_contexts(num_contexts, rng)
-            demos = task.expert(contexts[:num_demo_contexts], demos_per_context, rng)
+            demos = task_spec(task.name).expert(task, contexts[:num_demo_contexts], demos_per_context, rng)
         flat = demos.trajectories.reshape(-1, *demos.trajectories.shape[2:])
         descriptors = task.descriptors(flat, np.repeat(contexts[:num_demo_contexts], demos_per_context, 0))
         _cache[key] = DemoDataset(
@@ -65,15 +62,14 @@ def builtin_dataset(
     return _cache[key]
 
 
-def _packaged(task: Task, name: str) -> DemoDataset:
-    """The task's shipped dataset ``vigor/assets/<name>``, restricted to its first
-    ``task.builtin_demo_contexts`` demonstration contexts when the task sets that."""
-    from importlib import resources
-
-    key = (task.name, task.descriptor, name)
+def _packaged(task: Task) -> DemoDataset:
+    """The task's shipped dataset, restricted to its first ``packaged_demo_contexts`` demonstration
+    contexts when the spec sets that."""
+    builtin = task_spec(task.name).builtin
+    key = (task.name, task.descriptor, str(builtin.packaged))
     if key not in _cache:
-        dataset = load_dataset(str(resources.files("vigor") / "assets" / name), task)
-        keep = getattr(task, "builtin_demo_contexts", None)
+        dataset = load_dataset(str(builtin.packaged), task)
+        keep = builtin.packaged_demo_contexts
         if keep is not None and keep < len(dataset.demo_context_ids):
             dataset.demo_context_ids = dataset.demo_context_ids[:keep]
             dataset.trajectories = dataset.trajectories[:keep]

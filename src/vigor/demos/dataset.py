@@ -28,17 +28,16 @@ problem, which the CLI prints without a traceback.
 from __future__ import annotations
 
 import os
-import pickle
 import tempfile
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vigor.errors import UserError
+from vigor.tasks import TASKS, get_task
 from vigor.tasks.base import Task
+from vigor.tasks.original_format import LOAD_ERRORS
 
 #: Version of the file layout written by :func:`save_dataset`; :func:`load_dataset` reads only this one.
 FORMAT_VERSION = 1
@@ -47,13 +46,6 @@ _REQUIRED_KEYS = ("task", "contexts", "demo_context_ids", "trajectories", "sourc
 _OPTIONAL_KEYS = ("weights", "descriptors")
 _FLOAT_KEYS = ("contexts", "trajectories", "weights", "descriptors")
 _STRING_KEYS = ("task", "source")
-
-#: Everything np.load and the zip/zlib layers underneath raise on truncated, corrupt or foreign files. A
-#: text file ends up in the pickle branch of np.load (ValueError with allow_pickle=False), a zero-byte file
-#: raises EOFError, a cut-off zip BadZipFile, a corrupt member zlib.error or BadZipFile (bad CRC).
-LOAD_ERRORS = (
-    zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, pickle.UnpicklingError, KeyError,
-)
 
 
 @dataclass
@@ -100,8 +92,9 @@ def compute_descriptors(task: Task, trajectories: np.ndarray, contexts: np.ndarr
     """
     num_contexts, num_demos = trajectories.shape[:2]
     flat_contexts = np.repeat(np.asarray(contexts, dtype=np.float64), num_demos, axis=0)  # [C * N, c]
-    flat = task.descriptors(np.asarray(trajectories, dtype=np.float64).reshape(-1, *trajectories.shape[2:]),
-                            flat_contexts)
+    flat = task.descriptors(
+        np.asarray(trajectories, dtype=np.float64).reshape(-1, *trajectories.shape[2:]), flat_contexts
+    )
     return flat.detach().cpu().numpy().reshape(num_contexts, num_demos, *flat.shape[1:])
 
 
@@ -229,10 +222,6 @@ def _read_npz(path: Path, where: str) -> dict[str, np.ndarray]:
 
 
 def _task_named(name: str, where: str) -> Task:
-    # Imported lazily: this module needs only the Task protocol, and the task modules import vigor.demos
-    # (for their synthetic experts), so a top-level import of the registry risks an import cycle.
-    from vigor.tasks import TASKS, get_task
-
     if name not in TASKS:
         known = ", ".join(sorted(TASKS))
         raise UserError(f"{where}: dataset is for unknown task {name!r} (known tasks: {known})")

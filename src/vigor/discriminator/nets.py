@@ -40,7 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vigor.config import DiscriminatorConfig
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
 
 ARCHITECTURES = ("cnn", "mlp", "lstm")

@@ -42,7 +42,7 @@ import scipy.stats
 import torch
 import torch.nn.functional as F
 
-from vigor.config import DiscriminatorConfig
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
 from vigor.discriminator.training import (
     MaskedAdam,

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vigor.config import DiscriminatorConfig
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
 from vigor.errors import UserError
 from vigor.runtime import flush_denormals

@@ -1,18 +1,24 @@
-"""Learning methods. Each is a ``train_<method>(config, task, data, run, resume, progress)`` function
-that writes the run directory and returns the summary; a new method is a module here plus one line in
-``METHODS``."""
+"""Learning methods: one file each, a :class:`~vigor.methods.driver.Method` subclass holding its config
+sections, state and update; the shared driver (:mod:`.driver`) runs them all. A new method is a module
+here plus one entry in :data:`METHODS`."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from vigor.errors import UserError
+from vigor.methods.bc_trajectory import TrajectoryBC, TrajectoryMixtureBC
+from vigor.methods.drex import Drex
+from vigor.methods.driver import Method
+from vigor.methods.vigor import Vigor
 
-from vigor.methods.bc_trajectory import train_bc_trajectory
-from vigor.methods.drex import train_drex
-from vigor.methods.vigor import train_vigor
+#: Method name (as used on the command line) -> its class.
+METHODS: dict[str, type[Method]] = {cls.name: cls for cls in (Vigor, Drex, TrajectoryBC, TrajectoryMixtureBC)}
 
-METHODS: dict[str, Callable[..., dict[str, object]]] = {
-    "vigor": train_vigor,
-    "drex": train_drex,
-    "bc-t": train_bc_trajectory,
-    "bcgmm-t": train_bc_trajectory,
-}
+
+def method_class(name: str) -> type[Method]:
+    """The method called ``name`` (``UserError`` naming the known methods when unknown)."""
+    if name not in METHODS:
+        raise UserError(f"--method {name!r}: choose from {sorted(METHODS)}")
+    return METHODS[name]
+
+
+__all__ = ["METHODS", "Method", "method_class"]

@@ -1,5 +1,4 @@
-"""Trajectory-based behavioural cloning: BC(T) and BC-GMM(T) (paper appendix B.3, Tables 6 and 7;
-reference spec sections 6.2 and 9.4).
+"""Trajectory-based behavioural cloning: BC(T) and BC-GMM(T) (paper appendix B.3, Tables 6 and 7).
 
 One training example per demonstration: the input is its (flattened) train context, the target its ProMP
 weight vector. An MLP (``bc.layers`` x ``bc.width``, Tanh, SB3-style orthogonal initialisation: gain
@@ -19,206 +18,64 @@ approximation ``sum_k w_k H(N_k) + H(w)``. Minibatches of ``bc.batch_size`` come
 the examples every epoch with the last incomplete batch dropped (imitation's data loader: 30
 demonstrations and batch 4 give 7 steps per epoch, 210,000 Adam steps in the paper's 30,000 epochs).
 
-Speed: the examples fit in a few kilobytes, so every cost is per-step overhead. The parameters live in one
-flat float32 tensor, the forward and backward passes are written out by hand (about 40 small tensor ops
-per step, no autograd graph; ``tests/test_bc_trajectory.py`` checks the gradient against autograd on
-torch's ``MixtureSameFamily``), Adam is one fused kernel over the flat tensor, and subnormal floats are
-flushed to zero while training. A logging block's minibatches are gathered in one indexing op from a
-``[epochs, N]`` tensor of permutations drawn from a dedicated generator.
+Speed: the network (:class:`~vigor.policy.mdn.MixtureDensityMLP`) has hand-written gradients on one flat
+parameter tensor, Adam is one kernel over it, and subnormal floats are flushed to zero while training. A
+logging block's minibatches are gathered in one indexing op from a ``[epochs, N]`` tensor of permutations
+drawn from a dedicated generator.
 
 Unused mixture components (no responsibility for any demonstration) only feel the entropy bonus, so Adam
 raises their log-std by about the learning rate per step (about +60 over the paper's schedule), as in the
 original; evaluation picks the best component per metric, so they do not hide the useful ones.
 
-The run writes what VIGOR's does: a ``metrics.csv`` row per logging block (about 1000 epochs; column
-``iteration`` = epochs completed) with the full-data ``bc/loss``, ``bc/nll``, ``bc/entropy`` and the
-evaluation of the current policies every ``evaluation.every`` blocks; a checkpoint per block (network,
-Adam, shuffle generator, early-stopping state, and the ``policies`` that ``vigor evaluate`` and ``vigor
-plot`` read); and at the end ``summary.json`` and the plots from the network's Gaussians at every train and
-test context, evaluated per component (the original always evaluated component 0, spec 6.2). When the
-mixture weights are trained, evaluation still treats every component as one solution, as for VIGOR.
-``config.iterations`` does not set the length of training (``bc.epochs`` does; progress is reported in
-epochs); the final evaluation uses the evaluation seed of iteration ``config.iterations - 1``, as
-``vigor evaluate`` does.
+In the shared driver, one iteration is a logging block of about ``LOG_BLOCKS``-th of the epochs (at most
+``MAX_LOG_EPOCHS``): a ``metrics.csv`` row with the full-data ``bc/loss``, ``bc/nll``, ``bc/entropy``,
+``bc/epochs`` and the evaluation of the current policies every ``evaluation.every`` blocks, and a
+checkpoint (network, Adam, shuffle generator, early-stopping state). The policies are the network's
+Gaussians at every train and test context, evaluated per component (the original always evaluated
+component 0). When the mixture weights are trained, evaluation still treats every component as one
+solution, as for VIGOR. ``config.iterations`` does not set the length of training (``bc.epochs`` does;
+progress is reported in epochs).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
 
-from vigor.config import Config, TrajectoryBCConfig
+from vigor.config import Config, Range
+from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
-from vigor.methods.common import (
-    ExperimentData,
-    PhaseTimer,
-    ProgressCallback,
-    evaluate_splits,
-    seed_everything,
-    write_results,
-)
+from vigor.methods.driver import Method
 from vigor.policy.gmm import GaussianMixtures
-from vigor.runs import RunDirectory
-from vigor.runtime import flush_denormals
+from vigor.policy.mdn import MixtureDensityMLP
+from vigor.runtime import PhaseTimer, flush_denormals, seed_everything
 from vigor.tasks.base import Task
 
 #: Metrics rows per run (at most ``MAX_LOG_EPOCHS`` epochs per block).
 LOG_BLOCKS = 30
 MAX_LOG_EPOCHS = 1000
 
-_LOG_2PI = math.log(2.0 * math.pi)
 
+@dataclass
+class TrajectoryBCConfig:
+    """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
+    over ProMP weights."""
 
-class MixtureDensityMLP:
-    """Context -> mixture of ``K`` diagonal Gaussians over ``D`` weights, with hand-written gradients.
-
-    Shapes: ``B`` examples, ``c`` context dimensions.
-
-    Attributes:
-        params: the flat float32 parameter vector; ``grad`` its gradient (filled by :meth:`loss_and_grad`).
-    """
-
-    def __init__(
-        self,
-        context_dim: int,
-        dim: int,
-        layers: int,
-        width: int,
-        num_components: int,
-        train_weights: bool,
-    ) -> None:
-        self.dim, self.num_components = dim, num_components
-        self.train_weights = train_weights and num_components > 1
-        shapes: list[tuple[int, ...]] = []
-        fan_in = context_dim
-        for _ in range(layers):
-            shapes += [(width, fan_in), (width,)]
-            fan_in = width
-        self.num_layers = layers
-        self.head_outputs = num_components * dim + (num_components if self.train_weights else 0)
-        shapes += [(self.head_outputs, fan_in), (self.head_outputs,), (num_components, dim)]
-        self.shapes = shapes
-        self.params = torch.zeros(sum(math.prod(s) for s in shapes))
-        self.grad = torch.zeros_like(self.params)
-        self._p = self._views(self.params)
-        self._g = self._views(self.grad)
-        self.initialize()
-
-    def _views(self, flat: torch.Tensor) -> list[torch.Tensor]:
-        views, offset = [], 0
-        for shape in self.shapes:
-            size = math.prod(shape)
-            views.append(flat[offset : offset + size].view(shape))
-            offset += size
-        return views
-
-    def initialize(self) -> None:
-        """SB3's orthogonal initialisation from torch's global generator; biases and log-stds 0."""
-        with torch.no_grad():
-            self.params.zero_()
-            for i in range(self.num_layers):
-                torch.nn.init.orthogonal_(self._p[2 * i], gain=math.sqrt(2.0))
-            head = self._p[2 * self.num_layers]
-            K, D = self.num_components, self.dim
-            for k in range(K):  # one linear head per component, as separately initialised modules
-                torch.nn.init.orthogonal_(head[k * D : (k + 1) * D], gain=0.01)
-            if self.train_weights:
-                torch.nn.init.orthogonal_(head[K * D :], gain=0.01)
-
-    @property
-    def log_std(self) -> torch.Tensor:
-        """``[K, D]``."""
-        return self._p[-1]
-
-    def _forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
-        """Hidden activations (input first), means ``[B, K, D]`` and logits ``[B, K]`` (None if uniform)."""
-        hidden = [x]
-        h = x
-        p = self._p
-        for i in range(self.num_layers):
-            h = torch.tanh(torch.addmm(p[2 * i + 1], h, p[2 * i].t()))
-            hidden.append(h)
-        out = torch.addmm(p[2 * self.num_layers + 1], h, p[2 * self.num_layers].t())
-        KD = self.num_components * self.dim
-        means = out[:, :KD].view(-1, self.num_components, self.dim)
-        logits = out[:, KD:] if self.train_weights else None
-        return hidden, means, logits
-
-    def distribution(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Means ``[B, K, D]``, standard deviations ``[K, D]``, mixture weights ``[B, K]`` at ``x [B, c]``."""
-        with torch.no_grad():
-            _, means, logits = self._forward(x)
-            if logits is None:
-                weights = torch.full((len(x), self.num_components), 1.0 / self.num_components)
-            else:
-                weights = torch.softmax(logits, -1)
-            return means.clone(), torch.exp(self.log_std).clone(), weights
-
-    def _terms(self, x: torch.Tensor, y: torch.Tensor):
-        hidden, means, logits = self._forward(x)
-        s = self.log_std
-        inv_std = torch.exp(-s)
-        z = (y[:, None, :] - means) * inv_std  # [B, K, D] whitened residuals
-        zz = z * z
-        component_entropy = s.sum(-1) + 0.5 * self.dim * (1.0 + _LOG_2PI)  # [K]
-        # log N_k(y) = -zz/2 - sum(s) - D/2 log 2pi = -zz/2 - H_k + D/2
-        component_log_prob = -0.5 * zz.sum(-1) - component_entropy + 0.5 * self.dim  # [B, K]
-        if logits is None:
-            log_weights = torch.full((1, self.num_components), -math.log(self.num_components))
-        else:
-            log_weights = torch.log_softmax(logits, -1)
-        joint = component_log_prob + log_weights  # [B, K]
-        return hidden, z, zz, inv_std, component_entropy, log_weights, joint
-
-    def loss_terms(self, x: torch.Tensor, y: torch.Tensor, entropy_weight: float) -> dict[str, float]:
-        """Mean NLL, mean (approximate) entropy and the loss ``nll - entropy_weight * entropy``."""
-        with torch.no_grad():
-            _, _, _, _, component_entropy, log_weights, joint = self._terms(x, y)
-            nll = -float(torch.logsumexp(joint, -1).mean())
-            weights = torch.exp(log_weights)
-            entropy = float(((weights * (component_entropy - log_weights)).sum(-1)).mean())
-        return {"loss": nll - entropy_weight * entropy, "nll": nll, "entropy": entropy}
-
-    def loss_and_grad(self, x: torch.Tensor, y: torch.Tensor, entropy_weight: float) -> None:
-        """Write the gradient of ``mean NLL - entropy_weight * mean entropy`` over the batch into ``grad``.
-
-        With responsibilities ``r = softmax_k(log w_k + log N_k(y))`` and ``z = (y - mu) / sigma``:
-        d(-log p)/d mu_k = -r_k z_k / sigma_k, d(-log p)/d s_k = -r_k (z_k^2 - 1) for the log-std ``s``,
-        d(-log p)/d logits = w - r; the entropy ``sum_k w_k (H_k - log w_k)`` has dH/ds_k = w_k and
-        dH/d logits_j = w_j (g_j - sum_k w_k g_k) with ``g = H - log w``.
-        """
-        B = x.shape[0]
-        hidden, z, zz, inv_std, component_entropy, log_weights, joint = self._terms(x, y)
-        g = self._g
-        L = self.num_layers
-        responsibility = torch.softmax(joint, -1)  # [B, K]
-        d_clp = responsibility.mul_(-1.0 / B)  # d loss / d log N_k(y_b)
-        grad_mean = (d_clp[..., None] * z) * inv_std  # [B, K, D]
-        torch.sum(d_clp[..., None] * (zz - 1.0), 0, out=g[-1])
-        if self.train_weights:
-            weights = torch.exp(log_weights)
-            gain = component_entropy - log_weights
-            d_entropy = weights * (gain - (weights * gain).sum(-1, keepdim=True))
-            d_logits = weights / B + d_clp - (entropy_weight / B) * d_entropy
-            g[-1].sub_(weights.sum(0)[:, None], alpha=entropy_weight / B)
-            d_out = torch.cat((grad_mean.view(B, -1), d_logits), 1)
-        else:
-            g[-1].sub_(entropy_weight / self.num_components)
-            d_out = grad_mean.view(B, -1)
-        torch.mm(d_out.t(), hidden[L], out=g[2 * L])
-        torch.sum(d_out, 0, out=g[2 * L + 1])
-        d_h = d_out @ self._p[2 * L]
-        for i in range(L - 1, -1, -1):
-            h = hidden[i + 1]
-            d_pre = d_h * (1.0 - h * h)
-            torch.mm(d_pre.t(), hidden[i], out=g[2 * i])
-            torch.sum(d_pre, 0, out=g[2 * i + 1])
-            if i > 0:
-                d_h = d_pre @ self._p[2 * i]
+    layers: Annotated[int, Range(0, 64)] = 4
+    width: Annotated[int, Range(1, 65_536)] = 256
+    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(T); mixture components for BC-GMM(T)
+    train_mixture_weights: bool = False  #: BC-GMM(T): learn the categorical weights (else uniform)
+    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
+    batch_size: Annotated[int, Range(1, 1_000_000)] = 4  #: at most the number of demonstrations
+    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
+    epochs: Annotated[int, Range(1, 100_000_000)] = 30000  #: passes over the demonstrations (upper bound)
+    patience: Annotated[int, Range(0, 100_000_000)] = (
+        0  #: epochs without a better loss before stopping (0: never)
+    )
 
 
 class FlatAdam:
@@ -259,24 +116,11 @@ class FlatAdam:
 
 
 def check_bc_config(bc: TrajectoryBCConfig, num_examples: int) -> None:
-    """One-line errors for settings that cannot train."""
-    if bc.num_components < 1 or bc.layers < 0 or bc.width < 1:
-        raise UserError(
-            f"bc.num_components={bc.num_components}, bc.layers={bc.layers}, bc.width={bc.width}: "
-            "need at least 1 component, 0 layers and width 1"
-        )
+    """One-line error when the minibatch is larger than the demonstrations (the ranges of every other
+    setting are checked when the config is resolved)."""
     if not 1 <= bc.batch_size <= num_examples:
         raise UserError(
             f"bc.batch_size={bc.batch_size}: must be between 1 and the {num_examples} demonstrations"
-        )
-    if bc.epochs < 1 or bc.patience < 0:
-        raise UserError(
-            f"bc.epochs={bc.epochs}, bc.patience={bc.patience}: need epochs >= 1 and patience >= 0"
-        )
-    if bc.learning_rate <= 0 or bc.entropy_weight < 0:
-        raise UserError(
-            f"bc.learning_rate={bc.learning_rate}, bc.entropy_weight={bc.entropy_weight}: "
-            "need a positive learning rate and a non-negative entropy weight"
         )
 
 
@@ -424,7 +268,7 @@ def fit_trajectory_bc(
 ) -> TrajectoryBCTrainer:
     """Train on ``contexts [Ct, c]`` with demonstrations ``weights [Ct, n, D]`` for all ``bc.epochs`` (or
     until early stopping) and return the trainer; no run directory. The same network as
-    :func:`train_bc_trajectory` trains with the same seed and data."""
+    :class:`TrajectoryBC` trains with the same seed and data."""
     generator = seed_everything(seed)
     weights = torch.as_tensor(weights, dtype=torch.float32)
     Ct, n, D = weights.shape
@@ -441,74 +285,63 @@ def log_every(epochs: int) -> int:
     return max(1, min(MAX_LOG_EPOCHS, math.ceil(epochs / LOG_BLOCKS)))
 
 
-def _checkpoint(trainer: TrajectoryBCTrainer, contexts: torch.Tensor, elapsed_s: float, block: int) -> dict:
-    return {
-        "trainer": trainer.state_dict(),
-        "block": block,
-        "policies": trainer.policies(contexts).state_dict(),
-        "mixture_weights": trainer.mixture_weights(contexts),
-        "torch_rng": torch.get_rng_state(),
-        "elapsed_s": elapsed_s,
-    }
+class TrajectoryBC(Method):
+    """BC(T): per context one Gaussian over ProMP weights from an MLP of the context (module docstring)."""
 
+    name = "bc-t"
+    sections = {"bc": TrajectoryBCConfig}
+    progress_unit = "epochs"
 
-def train_bc_trajectory(
-    config: Config,
-    task: Task,
-    data: ExperimentData,
-    run: RunDirectory,
-    resume: bool = False,
-    progress: ProgressCallback | None = None,
-) -> dict[str, object]:
-    """Train BC(T) (``bc.num_components = 1``) or BC-GMM(T) (``> 1``), write the run directory and return
-    the summary (see the module docstring)."""
-    bc = config.bc
-    generator = seed_everything(config.seed)
-    source = "built-in demonstrations" if config.data.demos == "builtin" else config.data.demos
-    inputs, targets = demonstration_examples(data, source)
-    if targets.shape[1] != task.promp.num_params:
-        raise UserError(
-            f"{source}: weights have {targets.shape[1]} parameters, the task's ProMP {task.promp.num_params}"
-        )
-    trainer = TrajectoryBCTrainer(inputs, targets, bc, generator)
-    contexts = torch.as_tensor(data.contexts, dtype=torch.float32)
-    every = log_every(bc.epochs)
-    block, elapsed_s = 0, 0.0
-    checkpoint = run.load_checkpoint() if resume else None
-    if checkpoint is not None:
-        trainer.load_state_dict(checkpoint["trainer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
-        block, elapsed_s = checkpoint["block"], checkpoint["elapsed_s"]
-    for name in ("metrics.csv", "timings.csv"):
-        run.truncate_rows(name, trainer.epoch)
+    @classmethod
+    def check_config(cls, config: Config, task: Task) -> None:
+        if cls is TrajectoryBC and config.bc.num_components != 1:
+            raise UserError(
+                f"bc.num_components={config.bc.num_components}: BC(T) has one Gaussian; use bcgmm-t"
+            )
 
-    final_key = config.iterations - 1  # the evaluation seed of `vigor evaluate`
-    splits = None
-    while not trainer.done:
-        started = time.perf_counter()
-        timer = PhaseTimer()
+    def setup(self) -> None:
+        config, task = self.config, self.task
+        generator = seed_everything(config.seed)
+        source = "built-in demonstrations" if config.data.demos == "builtin" else config.data.demos
+        inputs, targets = demonstration_examples(self.data, source)
+        if targets.shape[1] != task.promp.num_params:
+            raise UserError(
+                f"{source}: weights have {targets.shape[1]} parameters, "
+                f"the task's ProMP {task.promp.num_params}"
+            )
+        self.trainer = TrajectoryBCTrainer(inputs, targets, config.bc, generator)
+        self.contexts = torch.as_tensor(self.data.contexts, dtype=torch.float32)
+        self.block_epochs = log_every(config.bc.epochs)
+
+    @property
+    def num_iterations(self) -> int:
+        return math.ceil(self.config.bc.epochs / self.block_epochs)
+
+    def finished(self, iteration: int) -> bool:
+        return self.trainer.done
+
+    def progress(self, iteration: int) -> tuple[int, int]:
+        return self.trainer.epoch, self.config.bc.epochs
+
+    def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         with timer("training"):
-            trainer.train(every)
-        row: dict[str, float] = {"iteration": trainer.epoch}
-        metrics = trainer.metrics()
-        if trainer.done or block % config.evaluation.every == 0:
-            with timer("evaluation"):
-                key = final_key if trainer.done else trainer.epoch
-                evaluation_row, splits = evaluate_splits(config, task, trainer.policies(contexts), data, key)
-            metrics.update(evaluation_row)
-        block += 1
-        elapsed_s += time.perf_counter() - started
-        row["wall_time_s"] = elapsed_s
-        row.update(metrics)
-        run.append_row("metrics.csv", row)
-        run.append_row(
-            "timings.csv",
-            {"iteration": trainer.epoch, **timer.seconds, "total": time.perf_counter() - started},
-        )
-        run.save_checkpoint(_checkpoint(trainer, contexts, elapsed_s, block))
-        if progress is not None:
-            progress(trainer.epoch, bc.epochs, row)
+            self.trainer.train(self.block_epochs)
+        return {**self.trainer.metrics(), "bc/epochs": self.trainer.epoch}
 
-    if splits is None:  # resumed after training had finished
-        _, splits = evaluate_splits(config, task, trainer.policies(contexts), data, final_key)
-    return write_results(run, config, task, data, splits, elapsed_s)
+    def policies(self) -> GaussianMixtures:
+        return self.trainer.policies(self.contexts)
+
+    def state_dict(self) -> dict:
+        return {
+            "trainer": self.trainer.state_dict(),
+            "mixture_weights": self.trainer.mixture_weights(self.contexts),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.trainer.load_state_dict(state["trainer"])
+
+
+class TrajectoryMixtureBC(TrajectoryBC):
+    """BC-GMM(T): per context a mixture of ``bc.num_components`` Gaussians (module docstring)."""
+
+    name = "bcgmm-t"

@@ -1,4 +1,4 @@
-"""EM+D-REX (paper appendix B.1, Table 3; reference spec 6.1), batched over contexts, components and samples.
+"""EM+D-REX (paper appendix B.1, Table 3), batched over contexts, components and samples.
 
 The baseline learns a reward once and then optimises fresh mixture policies on it:
 
@@ -14,18 +14,18 @@ The baseline learns a reward once and then optimises fresh mixture policies on i
 4. **Policy learning** (:func:`drex_iteration`): VIGOR's MORE step on every component of fresh 5-component
    mixtures for the train and test contexts, with the fixed reward ``reward_alpha * R(O(w)) - log q(w)``
    (``q`` the context's current mixture: the VIPS maximum-entropy objective; unlike VIGOR's density-ratio
-   reward, R is not a log-density ratio, so the ``-log q`` term is needed, spec 2.4).
+   reward, R is not a log-density ratio, so the ``-log q`` term is needed).
 
-The released D-REX crashes before it trains (spec 6.1); this is the intended method, with two further
+The released D-REX crashes before it trains; this is the intended method, with two further
 deliberate differences: ties (pairs at the same noise level) are skipped rather than labelled "first is
-better" (pitfall 19), and the rank target is the level index (the original regressed nothing on its
+better", and the rank target is the level index (the original regressed nothing on its
 ``1/m`` target; only the order matters to the ranking loss).
 
-:func:`train_drex` is the driver, with VIGOR's run-directory contract: the reward is learned first and
+:class:`Drex` is the method: the reward is learned in its one-off phase (:meth:`Drex.prepare`) and
 checkpointed (a run interrupted later never learns it again; one interrupted while learning it goes on from
 its last in-fit checkpoint, at most :data:`REWARD_CHECKPOINT_EVERY_S` old; every epoch of it is a row of
-``reward_learning.csv``), then every policy iteration writes its ``metrics.csv`` / ``timings.csv`` rows and
-a checkpoint, so a resumed run continues bit-identically.
+``reward_learning.csv``); the policy iterations run in the shared driver, so a resumed run continues
+bit-identically.
 
 Shapes: ``L`` noise levels, ``Ct`` training contexts, ``n`` samples per level and context, ``C`` contexts
 (train first, then test), ``K`` components, ``S`` samples per component, ``D`` ProMP parameters.
@@ -34,30 +34,28 @@ Shapes: ``L`` noise levels, ``Ct`` training contexts, ``n`` samples per level an
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
-from vigor.config import Config, DrexConfig
+from vigor.config import Config, Range
+from vigor.demos.split import ExperimentData
+from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
-from vigor.methods.common import (
-    ExperimentData,
-    PhaseTimer,
-    ProgressCallback,
-    run_policy_iterations,
-    seed_everything,
-    write_results,
-)
+from vigor.methods.driver import Method, RunClock
+from vigor.methods.vigor import initial_policies
+from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import update_components
+from vigor.policy.more import check_surrogate_samples, update_components
 from vigor.runs import RunDirectory
+from vigor.runtime import PhaseTimer, seed_everything
 from vigor.tasks.base import Task
 
 #: EM's variance floor (scikit-learn's ``reg_covar``): a component fitted to a single demonstration has
@@ -70,6 +68,24 @@ REWARD_CHECKPOINT_EVERY_S = 300.0
 #: The run directory's per-epoch record of reward learning (see :meth:`RankingRewardEnsemble.fit`).
 REWARD_LEARNING_CSV = "reward_learning.csv"
 NO_WEIGHTS = "EM+D-REX fits its EM mixtures to the demonstrations' ProMP weights, and this dataset has none"
+
+
+@dataclass
+class DrexConfig:
+    """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
+    reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
+    ``reward_alpha * R(O) - log q(w)``."""
+
+    em_components: Annotated[int, Range(1, 256)] = 3  #: EM mixture components per training context
+    base_noise: Annotated[float, Range(0.0, 1e6, low_open=True)] = 0.3  #: covariance multiplier, lowest level
+    noise_levels: Annotated[int, Range(2, 1000)] = (
+        5  #: levels: multipliers linspace(1, max_noise_multiplier, L)
+    )
+    max_noise_multiplier: Annotated[float, Range(1.0, 1e6)] = 5.0
+    num_samples: Annotated[int, Range(2, 10_000_000)] = (
+        8192  #: ranked samples, spread over levels and contexts
+    )
+    reward_alpha: Annotated[float, Range(0.0, 1e9, low_open=True)] = 100.0  #: scale of the learned return
 
 
 # ---------------------------------------------------------------------------------------- EM + noise
@@ -213,27 +229,23 @@ def learn_reward(
 
 
 # ---------------------------------------------------------------------------------------- policies
-@dataclass
-class DrexState:
-    """Everything a D-REX run carries from one policy iteration to the next (and into a checkpoint)."""
-
-    iteration: int  #: completed policy iterations
-    policies: GaussianMixtures  #: one mixture per context, train contexts first
-    reward: RankingRewardEnsemble  #: learned once, fixed afterwards
-    generator: torch.Generator  #: policy samples
-    reward_learning: dict  #: the result of :func:`learn_reward` (with its wall time)
-    elapsed_s: float = 0.0
-
-
 def drex_iteration(
-    state: DrexState, task: Task, contexts: torch.Tensor, config: Config, timer: PhaseTimer
-) -> dict[str, float]:
+    policies: GaussianMixtures,
+    reward: RankingRewardEnsemble,
+    generator: torch.Generator,
+    task: Task,
+    contexts: torch.Tensor,
+    config: Config,
+    timer: PhaseTimer,
+) -> tuple[GaussianMixtures, dict[str, float]]:
     """One MORE update of every component of every context on ``alpha * R(O(w)) - log q(w)``.
 
     Args:
-        contexts: ``[C, c]`` train and test contexts, in the order of ``state.policies``.
+        policies: ``C`` mixtures; contexts: ``[C, c]`` train and test contexts, in the order of ``policies``.
+
+    Returns:
+        The updated mixtures and the iteration's metrics.
     """
-    policies, generator = state.policies, state.generator
     C, K, D = policies.means.shape
     with timer("sampling_rollout"):
         samples = policies.sample_per_component(config.policy.samples_per_component, generator)  # [C,K,S,D]
@@ -242,44 +254,18 @@ def drex_iteration(
             samples.reshape(-1, D).float(), contexts.float().repeat_interleave(K * S, dim=0)
         )
     with timer("reward"):
-        returns = state.reward.reward(descriptors).reshape(C, K * S)
+        returns = reward.reward(descriptors).reshape(C, K * S)
     with timer("log_density"):
         log_q = policies.log_prob(samples.reshape(C, K * S, D))  # the context's whole mixture
     rewards = (config.drex.reward_alpha * returns - log_q).reshape(C * K, S)
-    state.policies, policy_metrics = update_components(
-        policies, samples, rewards, config.policy.kl_bound, timer
-    )
-    return {
+    policies, policy_metrics = update_components(policies, samples, rewards, config.policy.kl_bound, timer)
+    return policies, {
         "reward/mean": float(rewards.mean()),
         "reward/std": float(rewards.std(dim=1).mean()),
         "reward/return_mean": float(returns.mean()),
         "reward/neg_log_q_mean": float(-log_q.mean()),
         **policy_metrics,
     }
-
-
-def _checkpoint(state: DrexState) -> dict:
-    return {
-        "iteration": state.iteration,
-        "policies": state.policies.state_dict(),
-        "reward": state.reward.state_dict(),
-        "reward_learning": state.reward_learning,
-        "generator": state.generator.get_state(),
-        "torch_rng": torch.get_rng_state(),
-        "elapsed_s": state.elapsed_s,
-    }
-
-
-def _restore(state: DrexState, checkpoint: dict) -> None:
-    if "reward" not in checkpoint:
-        raise UserError("checkpoint holds no D-REX reward networks (is this a drex run?)")
-    state.iteration = checkpoint["iteration"]
-    state.policies = GaussianMixtures.from_state_dict(checkpoint["policies"])
-    state.reward.load_state_dict(checkpoint["reward"])
-    state.reward_learning = checkpoint["reward_learning"]
-    state.generator.set_state(checkpoint["generator"])
-    torch.set_rng_state(checkpoint["torch_rng"])
-    state.elapsed_s = checkpoint["elapsed_s"]
 
 
 def _reward_learning_columns(info: dict) -> dict[str, float]:
@@ -296,68 +282,80 @@ def _reward_learning_columns(info: dict) -> dict[str, float]:
     return {f"reward_learning/{key}": float(info[key]) for key in keys}
 
 
-def train_drex(
-    config: Config,
-    task: Task,
-    data: ExperimentData,
-    run: RunDirectory,
-    resume: bool = False,
-    progress: ProgressCallback | None = None,
-) -> dict[str, object]:
-    """Run EM+D-REX: learn the reward, then ``config.iterations`` policy updates; return the summary.
+class Drex(Method):
+    """EM+D-REX (module docstring). The policies are initialised from the policy generator exactly as
+    VIGOR's (same seed, same initial mixtures); the ranked samples come from their own generator derived
+    from the seed."""
 
-    The policies are initialised from the policy generator exactly as VIGOR's (same seed, same initial
-    mixtures); the ranked samples come from their own generator derived from the seed.
-    """
-    generator = seed_everything(config.seed)
-    contexts = torch.as_tensor(data.contexts, dtype=torch.float64)
-    if data.expert_weights is None:  # checked before anything else is built
-        raise UserError(NO_WEIGHTS)
-    policies = GaussianMixtures.initial(
-        len(contexts),
-        config.policy.num_components,
-        task.promp.num_params,
-        config.policy.init_mean_std,
-        config.policy.init_covariance,
-        generator,
-    )
-    reward = RankingRewardEnsemble(config.discriminator, task.num_features, task.num_steps, config.seed)
-    state = DrexState(0, policies, reward, generator, {})
-    checkpoint = run.load_checkpoint() if resume else None
-    if checkpoint is not None and "reward_fit" not in checkpoint:
-        _restore(state, checkpoint)
-    else:  # learn the reward, or go on learning it from where an interrupted run left off
-        partial = checkpoint["reward_fit"] if checkpoint is not None else None
-        earlier_s = checkpoint["elapsed_s"] if checkpoint is not None else 0.0
-        started = time.perf_counter()
+    name = "drex"
+    sections = {"policy": PolicyConfig, "discriminator": DiscriminatorConfig, "drex": DrexConfig}
 
+    @classmethod
+    def check_config(cls, config: Config, task: Task) -> None:
+        check_surrogate_samples(config.policy.samples_per_component, task.promp.num_params)
+
+    def setup(self) -> None:
+        config, task = self.config, self.task
+        if self.data.expert_weights is None:  # checked before anything else is built
+            raise UserError(NO_WEIGHTS)
+        self.generator = seed_everything(config.seed)
+        self.contexts = torch.as_tensor(self.data.contexts, dtype=torch.float64)
+        self._policies = initial_policies(config, task, len(self.contexts), self.generator)
+        self.reward = RankingRewardEnsemble(
+            config.discriminator, task.num_features, task.num_steps, config.seed
+        )
+        self.reward_learning: dict = {}  #: the result of :func:`learn_reward` (with its wall time)
+
+    def prepare(
+        self, run: RunDirectory, checkpoint: dict | None, clock: RunClock, save: Callable[[], None]
+    ) -> None:
+        """Learn the reward, or go on learning it from the in-fit checkpoint of an interrupted run; then
+        checkpoint at iteration 0, so that the reward is never learned twice."""
+        if self.reward_learning:  # restored from a checkpoint after reward learning
+            return
+        partial = checkpoint.get("reward_fit") if checkpoint is not None else None
         # the epochs after the in-fit checkpoint are learned again
         epochs_kept = RankingRewardEnsemble.completed_epochs(partial) if partial else 0
         run.truncate_rows(REWARD_LEARNING_CSV, epochs_kept - 1)
 
-        def elapsed_s() -> float:
-            return earlier_s + time.perf_counter() - started
-
         def save_partial(fit_state: dict) -> None:
-            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": elapsed_s()})
+            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": clock()})
 
         def log_epoch(row: dict[str, float]) -> None:
-            run.append_row(REWARD_LEARNING_CSV, {**row, "wall_time_s": elapsed_s()})
+            run.append_row(REWARD_LEARNING_CSV, {**row, "wall_time_s": clock()})
 
-        state.reward_learning = learn_reward(config, task, data, reward, save_partial, partial, log_epoch)
-        state.reward_learning["wall_time_s"] = elapsed_s()
-        state.elapsed_s = state.reward_learning["wall_time_s"]
-        run.save_checkpoint(_checkpoint(state))  # iteration 0: the reward is never learned twice
+        self.reward_learning = learn_reward(
+            self.config, self.task, self.data, self.reward, save_partial, partial, log_epoch
+        )
+        self.reward_learning["wall_time_s"] = clock()
+        save()
 
-    def update(timer: PhaseTimer) -> dict[str, float]:
-        return drex_iteration(state, task, contexts, config, timer)
+    def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
+        self._policies, metrics = drex_iteration(
+            self._policies, self.reward, self.generator, self.task, self.contexts, self.config, timer
+        )
+        if iteration == 0:  # the one-off reward learning belongs to the first row
+            metrics.update(_reward_learning_columns(self.reward_learning))
+            timer.seconds["reward_learning"] = self.reward_learning["wall_time_s"]
+        return metrics
 
-    splits = run_policy_iterations(
-        config, task, data, run, state, update, lambda: _checkpoint(state), progress,
-        first_row=_reward_learning_columns(state.reward_learning),
-        first_timings={"reward_learning": state.reward_learning["wall_time_s"]},
-    )  # fmt: skip
-    summary = write_results(run, config, task, data, splits, state.elapsed_s)
-    summary["reward_learning"] = state.reward_learning
-    run.write_summary(summary)
-    return summary
+    def policies(self) -> GaussianMixtures:
+        return self._policies
+
+    def state_dict(self) -> dict:
+        return {
+            "reward": self.reward.state_dict(),
+            "reward_learning": self.reward_learning,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if "reward" not in state:
+            raise UserError("checkpoint holds no D-REX reward networks (is this a drex run?)")
+        self._policies = GaussianMixtures.from_state_dict(state["policies"])
+        self.reward.load_state_dict(state["reward"])
+        self.reward_learning = state["reward_learning"]
+        self.generator.set_state(state["generator"])
+
+    def summary_extras(self) -> dict:
+        return {"reward_learning": self.reward_learning}

@@ -3,9 +3,9 @@
 Read :func:`vigor_iteration` next to the paper's Algorithm 1: it is the loop body (lines 4-18). The math
 lives in small named pieces beside it: the mixtures in :mod:`vigor.policy.gmm`, the surrogate fit and the
 KL-bounded MORE step in :mod:`vigor.policy.more`, the discriminator ensemble in :mod:`vigor.discriminator`.
-:func:`train_vigor` is the driver around it: initial policies and discriminators, then the loop of
-checkpoints, evaluations and run-directory rows that EM+D-REX shares
-(:func:`~vigor.methods.common.run_policy_iterations`).
+:class:`Vigor` is the method around it: its config sections, the initial policies and discriminators,
+and the checkpointed state; the loop, evaluations and run-directory rows are the shared driver's
+(:func:`vigor.methods.driver.train`).
 
 Shapes: ``C`` contexts (train first, then test), ``K`` components, ``S`` samples per component, ``D``
 ProMP parameters, ``E`` discriminators, ``T`` steps, ``F`` descriptor features.
@@ -19,31 +19,24 @@ from dataclasses import dataclass
 import torch
 
 from vigor.config import Config
+from vigor.demos.split import expert_descriptors
 from vigor.discriminator import DiscriminatorEnsemble
-from vigor.methods.common import (
-    ExperimentData,
-    PhaseTimer,
-    ProgressCallback,
-    expert_descriptors,
-    run_policy_iterations,
-    seed_everything,
-    write_results,
-)
+from vigor.discriminator.config import DiscriminatorConfig
+from vigor.methods.driver import Method
+from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import update_components
-from vigor.runs import RunDirectory
+from vigor.policy.more import check_surrogate_samples, update_components
+from vigor.runtime import PhaseTimer, seed_everything
 from vigor.tasks.base import Task
 
 
 @dataclass
 class VigorState:
-    """Everything a VIGOR run carries from one iteration to the next (and into a checkpoint)."""
+    """What VIGOR carries from one iteration to the next (and into a checkpoint)."""
 
-    iteration: int  #: completed iterations
     policies: GaussianMixtures  #: one mixture per context, train contexts first
     discriminators: DiscriminatorEnsemble  #: warm-started every iteration
     generator: torch.Generator  #: policy samples
-    elapsed_s: float = 0.0
 
 
 def vigor_iteration(
@@ -81,7 +74,8 @@ def vigor_iteration(
         metrics = {f"discriminator/{k}": v for k, v in state.discriminators.fit(expert, learner).items()}
 
     # Lines 14-18: per context and component, maximise E_q[phi(O(w))] - KL(q || q_old) with KL <= eps.
-    # phi estimates log p*(O) - log q_old(O), so it is the whole reward (no -log q term: spec 2.4).
+    # phi estimates log p*(O) - log q_old(O), so it is the whole reward: with the unit KL penalty of the
+    # VIPS step, the -log q and responsibility terms cancel (docs/decisions.md).
     with timer("sampling_rollout"):
         samples = policies.sample_per_component(config.policy.samples_per_component, generator)  # [C,K,S,D]
         S = samples.shape[2]
@@ -101,66 +95,53 @@ def vigor_iteration(
     return metrics
 
 
-def _checkpoint(state: VigorState) -> dict:
-    return {
-        "iteration": state.iteration,
-        "policies": state.policies.state_dict(),
-        "discriminators": state.discriminators.state_dict(),
-        "generator": state.generator.get_state(),
-        "torch_rng": torch.get_rng_state(),
-        "elapsed_s": state.elapsed_s,
-    }
+def initial_policies(
+    config: Config, task: Task, num_contexts: int, generator: torch.Generator
+) -> GaussianMixtures:
+    """The initial mixtures of every context: means ~ N(0, init_mean_std^2 I), covariances
+    init_covariance * I (the same for every method that searches policies, from the same seed)."""
+    policy = config.policy
+    return GaussianMixtures.initial(
+        num_contexts, policy.num_components, task.promp.num_params, policy.init_mean_std,
+        policy.init_covariance, generator,
+    )  # fmt: skip
 
 
-def _restore(state: VigorState, checkpoint: dict) -> None:
-    state.iteration = checkpoint["iteration"]
-    state.policies = GaussianMixtures.from_state_dict(checkpoint["policies"])
-    state.discriminators.load_state_dict(checkpoint["discriminators"])
-    state.generator.set_state(checkpoint["generator"])
-    torch.set_rng_state(checkpoint["torch_rng"])
-    state.elapsed_s = checkpoint["elapsed_s"]
+class Vigor(Method):
+    """VIGOR: per context a Gaussian mixture over ProMP weights, moved every iteration by KL-bounded
+    MORE steps towards higher logits of a discriminator ensemble retrained against the experts."""
 
+    name = "vigor"
+    sections = {"policy": PolicyConfig, "discriminator": DiscriminatorConfig}
 
-def train_vigor(
-    config: Config,
-    task: Task,
-    data: ExperimentData,
-    run: RunDirectory,
-    resume: bool = False,
-    progress: ProgressCallback | None = None,
-) -> dict[str, object]:
-    """Run VIGOR for ``config.iterations`` iterations, writing the run directory; return the summary."""
-    generator = seed_everything(config.seed)
-    contexts = torch.as_tensor(data.contexts, dtype=torch.float64)
-    expert = expert_descriptors(task, data)
-    policies = GaussianMixtures.initial(
-        len(contexts),
-        config.policy.num_components,
-        task.promp.num_params,
-        config.policy.init_mean_std,
-        config.policy.init_covariance,
-        generator,
-    )
-    discriminators = DiscriminatorEnsemble(
-        config.discriminator, expert.shape[-1], task.num_steps, config.seed
-    )
-    state = VigorState(0, policies, discriminators, generator)
-    checkpoint = run.load_checkpoint() if resume else None
-    if checkpoint is not None:
-        _restore(state, checkpoint)
+    @classmethod
+    def check_config(cls, config: Config, task: Task) -> None:
+        check_surrogate_samples(config.policy.samples_per_component, task.promp.num_params)
 
-    def update(timer: PhaseTimer) -> dict[str, float]:
-        return vigor_iteration(state, task, expert, contexts, config, timer)
+    def setup(self) -> None:
+        config, task = self.config, self.task
+        generator = seed_everything(config.seed)
+        self.contexts = torch.as_tensor(self.data.contexts, dtype=torch.float64)
+        self.expert = expert_descriptors(task, self.data)
+        policies = initial_policies(config, task, len(self.contexts), generator)
+        discriminators = DiscriminatorEnsemble(
+            config.discriminator, self.expert.shape[-1], task.num_steps, config.seed
+        )
+        self.state = VigorState(policies, discriminators, generator)
 
-    splits = run_policy_iterations(
-        config, task, data, run, state, update, lambda: _checkpoint(state), progress
-    )
-    return write_results(run, config, task, data, splits, state.elapsed_s)
+    def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
+        return vigor_iteration(self.state, self.task, self.expert, self.contexts, self.config, timer)
 
+    def policies(self) -> GaussianMixtures:
+        return self.state.policies
 
-def final_policies(run: RunDirectory) -> GaussianMixtures:
-    """The policies stored in a run's last checkpoint."""
-    checkpoint = run.load_checkpoint()
-    if checkpoint is None:
-        raise FileNotFoundError(run.checkpoints)
-    return GaussianMixtures.from_state_dict(checkpoint["policies"])
+    def state_dict(self) -> dict:
+        return {
+            "discriminators": self.state.discriminators.state_dict(),
+            "generator": self.state.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.state.policies = GaussianMixtures.from_state_dict(state["policies"])
+        self.state.discriminators.load_state_dict(state["discriminators"])
+        self.state.generator.set_state(state["generator"])

@@ -1,19 +1,27 @@
-"""The protocol every task implements; nothing in ``vigor.methods`` knows which task it runs.
+"""The protocol every task implements, and the spec object that declares a task's pieces.
 
 A task maps ProMP parameter vectors to trajectories (``trajectories``), trajectories plus contexts to
 geometric-descriptor time series (``descriptors``, what the discriminators see) and to evaluation metrics
-(``metrics``), and it can draw contexts and synthetic expert demonstrations. Shapes: ``N`` samples,
-``T`` steps, ``dof`` degrees of freedom of the planned trajectory, ``F`` descriptor features, ``c`` context
-dimensions, ``P`` end-effector coordinates (2 or 3).
+(``metrics``), and it draws contexts. Shapes: ``N`` samples, ``T`` steps, ``dof`` degrees of freedom of the
+planned trajectory, ``F`` descriptor features, ``c`` context dimensions, ``P`` end-effector coordinates.
 
-All array methods take and return float64 ``torch`` tensors so that the policy update stays in one
-framework; numpy inputs are accepted and converted.
+Array methods take ``torch`` tensors (numpy arrays are converted to float64) and keep the floating-point
+precision they are given: the policy update rolls out in float32 (the networks' precision), evaluation and
+the tests against the original data in float64.
+
+A :class:`TaskSpec` names everything else a task is: its synthetic expert, its built-in dataset, its
+figures, its importer of the original data and its packaged configs. ``vigor.tasks`` builds its registry
+from the specs; nothing in ``vigor.tasks`` imports the demos, methods or CLI layers. See
+``docs/new-task.md`` for a walkthrough.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,19 +53,27 @@ class ExpertDemonstrations:
 
 
 class Task(ABC):
-    """A task: contexts, the ProMP, descriptors, metrics, synthetic experts and the task plot."""
+    """A task: contexts, the ProMP, descriptors, metrics and end-effector paths.
+
+    A subclass's constructor takes the descriptor variant only (``Subclass(descriptor="geometric")``) and
+    builds its own :class:`~vigor.promp.ProMP`, passing both to ``Task.__init__``.
+
+    **Metrics conventions.** :meth:`metrics` returns one value per trajectory for each metric, and must
+    include ``success_rate`` (0 or 1). Evaluation averages each metric over a component's samples and
+    reports the *best component* per metric and context: the largest value for the names in
+    ``higher_is_better``, the smallest for every other metric (distances, penalties).
+    ``headline_metrics`` are printed in the summary table and drawn as learning curves.
+    """
 
     name: str
     context_dim: int
     descriptor_variants: tuple[str, ...]
     #: Mean point-wise end-effector distance above which two solutions count as distinct (versatility).
     versatility_threshold: float
-    #: The built-in dataset: (contexts, contexts with demonstrations, demonstrations per context).
-    builtin_layout: tuple[int, int, int]
-    #: Radius of the reachers' target spheres (``None`` for tasks without such targets).
-    target_radius: float | None = None
-    #: Matplotlib projection of the task figure's axes (``"3d"`` for 3-D end-effector paths).
-    plot_projection: str | None = None
+    #: Metrics where a larger value is better (all others: smaller is better).
+    higher_is_better: frozenset[str] = frozenset({"success_rate"})
+    #: Metrics shown in the summary table and the learning curves, besides the success rate.
+    headline_metrics: tuple[str, ...] = ()
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:
@@ -84,21 +100,6 @@ class Task(ABC):
     @abstractmethod
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         """End-effector positions ``[N, T, P]`` (for plots and the versatility measure)."""
-
-    @abstractmethod
-    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
-        """Synthetic, versatile, successful demonstrations for ``contexts [C, c]``."""
-
-    @abstractmethod
-    def plot_policies(
-        self, axes, paths: list[np.ndarray], mean_paths: np.ndarray, contexts: np.ndarray, titles: list[str]
-    ) -> None:
-        """Draw per context the sample paths ``[K, S, T, P]`` and mean paths ``[K, T, P]`` per component."""
-
-    def extra_plots(self, evaluation, contexts: np.ndarray, directory, prefix: str) -> None:
-        """Task-specific figures of a split's final policies beyond the path plot (none by default);
-        files go to ``directory`` named ``{prefix}_*.png``."""
-        return None
 
     # ------------------------------------------------------------------ shared
     @property
@@ -130,107 +131,96 @@ class Task(ABC):
             raise ValueError("contexts contain NaN or infinite values")
 
 
-class TwoTargetReacher(Task):
-    """What the planar and the Panda reacher share: a context is two target centres ``[2 P]``; the
-    descriptor variants are ``geometric`` (task-specific, computed joint-major by :meth:`_geometric`),
-    ``angles`` (joint angles + context) and one link-distance variant (distances of every link point of
-    :meth:`link_points` to both targets, point-major, then per-joint squared velocity and acceleration);
-    the metrics are :func:`two_target_metrics`."""
-
-    target_radius: float
-
-    @staticmethod
-    @abstractmethod
-    def _geometric(joints: torch.Tensor, contexts: torch.Tensor) -> torch.Tensor:
-        """The ``geometric`` descriptors ``[N, T, 4]`` of joint-major angles ``[dof, N, T]``."""
-
-    @abstractmethod
-    def link_points(self, trajectories: torch.Tensor) -> torch.Tensor:
-        """``[N, T, L, P]`` the points of the link-distance descriptor."""
-
-    def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        joints = as_tensor(trajectories)
-        contexts = as_tensor(contexts).to(joints.dtype)
-        if self.descriptor == "angles":
-            return torch.cat((joints, contexts[:, None, :].expand(-1, joints.shape[1], -1)), dim=-1)
-        if self.descriptor == "geometric":
-            return self._geometric(joints.permute(2, 0, 1).contiguous(), contexts)
-        velocity, acceleration = squared_differences(joints)
-        points = self.link_points(joints)  # [N, T, L, P]
-        targets = contexts.reshape(-1, 1, 1, 2, points.shape[-1])  # [N, 1, 1, target, P]
-        distances = torch.linalg.vector_norm(points[:, :, :, None, :] - targets, dim=-1)  # [N, T, L, 2]
-        return torch.cat((distances.flatten(2), velocity, acceleration), dim=-1)
-
-    def rollout(self, weights: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        weights = as_tensor(weights)
-        if self.descriptor != "geometric":
-            return super().rollout(weights, contexts)
-        # the hot path of the policy update: joint-major throughout, no [N, T, dof] trajectory
-        return self._geometric(self.promp.rollout_dof_major(weights), as_tensor(contexts).to(weights.dtype))
-
-    def target_distances(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
-        """End-effector distances to both target centres, ``[N, T, 2]``."""
-        end_effector = self.end_effector_path(trajectories)
-        targets = as_tensor(contexts).to(end_effector.dtype).reshape(-1, 1, 2, end_effector.shape[-1])
-        return torch.linalg.vector_norm(end_effector[:, :, None, :] - targets, dim=-1)
-
-    def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
-        joints = as_tensor(trajectories)
-        distances = self.target_distances(joints, contexts)
-        return two_target_metrics(distances[..., 0], distances[..., 1], self.target_radius, joints)
+# ------------------------------------------------------------------------------------------ the spec
+#: ``expert(task, contexts [C, c], num_demos, rng) -> ExpertDemonstrations``: synthetic demonstrations.
+Expert = Callable[[Any, np.ndarray, int, np.random.Generator], ExpertDemonstrations]
+#: ``draw(task, axes, sample_paths, mean_paths, contexts, titles)``: one panel per context; sample paths
+#: per context ``[K, S, T, P]``, mean paths ``[C, K, T, P]`` per component.
+DrawPolicies = Callable[[Any, Sequence, Sequence[np.ndarray], np.ndarray, np.ndarray, Sequence[str]], None]
+#: ``figure(task, evaluation, contexts, directory, prefix) -> files``: a task figure of one split's final
+#: policies (``evaluation`` a :class:`vigor.evaluation.PolicyEvaluation`), files named ``{prefix}_*.png``.
+Figure = Callable[[Any, Any, np.ndarray, Path, str], list[Path]]
 
 
-def squared_differences(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-joint squared velocity and acceleration, zero-padded at the start.
+@dataclass(frozen=True)
+class BuiltinData:
+    """How ``--demos builtin`` is made: generated from the expert with a fixed seed, or a shipped file.
 
-    Args:
-        trajectories: ``[N, T, dof]``.
-
-    Returns:
-        ``(velocity, acceleration)``, each ``[N, T, dof]``; velocity is 0 at step 0, acceleration at 0 and 1.
+    Attributes:
+        layout: ``(contexts, contexts with demonstrations, demonstrations per context)`` generated.
+        packaged: a shipped dataset file used instead of generating (for slow experts).
+        packaged_demo_contexts: expose only this many of the packaged file's demonstration contexts
+            (the others become contexts without demonstrations, i.e. test contexts).
+        contexts_and_demos: ``(task, num_contexts, num_demo_contexts, num_demos, rng) -> (contexts,
+            ExpertDemonstrations)`` replacing "``sample_contexts`` then the expert" when the two depend on
+            each other (e.g. only contexts the expert solves are kept).
     """
-    velocity = torch.zeros_like(trajectories)
-    acceleration = torch.zeros_like(trajectories)
-    first = trajectories[:, 1:] - trajectories[:, :-1]
-    second = first[:, 1:] - first[:, :-1]
-    torch.mul(first, first, out=velocity[:, 1:])
-    torch.mul(second, second, out=acceleration[:, 2:])
-    return velocity, acceleration
+
+    layout: tuple[int, int, int]
+    packaged: Path | None = None
+    packaged_demo_contexts: int | None = None
+    contexts_and_demos: Callable[..., tuple[np.ndarray, ExpertDemonstrations]] | None = None
 
 
-def smoothness_penalties(trajectories: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``velocity_penalty`` and ``acceleration_penalty`` ``[N]``: means over steps and joints of the squared
-    first and second differences (no padding: ``T-1`` and ``T-2`` steps)."""
-    velocity = ((trajectories[:, 1:] - trajectories[:, :-1]) ** 2).mean(dim=(1, 2))
-    acceleration = ((trajectories[:, 2:] - 2 * trajectories[:, 1:-1] + trajectories[:, :-2]) ** 2).mean(
-        dim=(1, 2)
-    )
-    return velocity, acceleration
+@dataclass(frozen=True)
+class ImportedDemonstrations:
+    """What an importer of a task's original data reads (``demos.original`` turns it into a dataset).
 
-
-def two_target_metrics(
-    distance_1: torch.Tensor, distance_2: torch.Tensor, radius: float, trajectories: torch.Tensor
-) -> dict[str, torch.Tensor]:
-    """The reacher metrics shared by the planar and Panda tasks.
-
-    Target 1 counts when reached at any step, target 2 only at the last step; there is no ordering
-    constraint (as in the original code).
-
-    Args:
-        distance_1, distance_2: ``[N, T]`` end-effector distances to the target centres.
-        radius: target radius.
-        trajectories: ``[N, T, dof]`` joint trajectories (for the smoothness penalties).
+    Attributes:
+        contexts: ``[C_all, c]``; the first ``C_demo`` have the demonstrations.
+        trajectories: ``[C_demo, N, T, dof]``; weights: ``[C_demo, N, D]``.
+        folder: the folder the arrays came from (named in the dataset's provenance).
     """
-    to_center = distance_1.min(dim=1).values + distance_2[:, -1]
-    boundary_1 = torch.clamp(distance_1 - radius, min=0.0).min(dim=1).values
-    boundary_2 = torch.clamp(distance_2[:, -1] - radius, min=0.0)
-    to_boundary = boundary_1 + boundary_2
-    velocity, acceleration = smoothness_penalties(trajectories)
-    return {
-        "success_rate": (to_boundary == 0).to(torch.float64),
-        "distance_to_boundary": to_boundary,
-        "distance_to_center": to_center,
-        "velocity_penalty": velocity,
-        "acceleration_penalty": acceleration,
-        "total_reward": -(to_boundary + velocity + acceleration),
-    }
+
+    contexts: np.ndarray
+    trajectories: np.ndarray
+    weights: np.ndarray
+    folder: Path
+
+
+@dataclass(frozen=True)
+class OriginalImporter:
+    """How to read a task's folder of the original VIGOR repository.
+
+    Attributes:
+        sources: the data sources the folder offers (e.g. ``("promp", "raw")``), the first the default.
+        load: ``load(directory, task, source) -> ImportedDemonstrations``; raises ``UserError`` naming the
+            file on bad input.
+    """
+
+    sources: tuple[str, ...]
+    load: Callable[[Path, Any, str], ImportedDemonstrations]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything one task is, declared in its package's ``__init__.py`` as ``SPEC``.
+
+    Attributes:
+        name: the task's name on the command line (``planar-reacher``).
+        make: ``make(descriptor) -> Task`` (usually the task class itself).
+        expert: the synthetic expert (:data:`Expert`).
+        builtin: the built-in dataset (:class:`BuiltinData`).
+        draw_policies: the task figure's panels (:data:`DrawPolicies`).
+        plot_projection: matplotlib projection of those panels (``"3d"`` for 3-D paths).
+        figures: further figures of a split's final policies (:data:`Figure`).
+        importer: the importer of the original repository's data, if there is one.
+        configs: folder of the packaged ``<method>.yaml`` files (the paper's settings per method).
+    """
+
+    name: str
+    make: Callable[[str], Task]
+    expert: Expert
+    builtin: BuiltinData
+    draw_policies: DrawPolicies
+    plot_projection: str | None = None
+    figures: tuple[Figure, ...] = field(default_factory=tuple)
+    importer: OriginalImporter | None = None
+    configs: Path | None = None
+
+    def config_file(self, method: str) -> Path | None:
+        """The packaged config of ``method`` on this task, or None when there is none."""
+        if self.configs is None:
+            return None
+        file = Path(self.configs) / f"{method}.yaml"
+        return file if file.is_file() else None

@@ -12,8 +12,8 @@ Modes:
   track the planned path in free space but yields when the rod pushes the 2 kg box, so the executed path
   deviates from the planned one during contact as in the paper's Figure 10.
 * ``panda`` (:func:`panda_spec`): the same table and box (``add_table``, ``add_box``,
-  ``set_physics_options``) added to the arm's spec from ``vigor/assets/panda.xml``, with the rod mounted on
-  the arm's ``hand`` body, pointing down along the hand's approach axis, its lowest point
+  ``set_physics_options``) added to the arm's spec from the Panda Reacher's ``panda.xml``, with the rod
+  mounted on the arm's ``hand`` body, pointing down along the hand's approach axis, its lowest point
   ``PANDA_ROD_EXTENSION`` beyond the grasp target (site ``rod_tip``). The arm's joint servos are driven by
   inverse kinematics (``physics.simulate_panda``) so that the tip follows the planned x-y path at
   ``ROD_CLEARANCE`` above the table with the hand pointing straight down.
@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from vigor.tasks.panda_reacher.kinematics import panda_mjcf_path
 
 # ---------------------------------------------------------------------------------------------- box
 BOX_HALF_SIZE = np.array([0.05, 0.05, 0.05])  # m; a 10 cm cube
@@ -265,10 +267,8 @@ PANDA_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
 
 def panda_spec(options: PhysicsOptions | None = None) -> mujoco.MjSpec:
-    """The ``panda`` scene: ``vigor/assets/panda.xml`` with table, box and the rod on body ``hand``
+    """The ``panda`` scene: the Panda Reacher's ``panda.xml`` with table, box and the rod on body ``hand``
     (site ``rod_tip`` at its lowest point)."""
-    from vigor.tasks.panda_kinematics import panda_mjcf_path
-
     spec = mujoco.MjSpec.from_file(str(panda_mjcf_path()))
     spec.modelname = "box_pusher_panda"
     options = options or PhysicsOptions()

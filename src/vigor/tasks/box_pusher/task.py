@@ -52,8 +52,7 @@ every rollout, so it is far slower.
 corners, matched by identity (corner ``i`` to corner ``i``: a box turned by 90 degrees onto its own
 footprint is 0.1 m = one edge off, since the target is a pose, not a footprint); ``success_rate`` is
 ``distance_to_target < 0.015`` m (paper C.3); ``position_error`` (m) and ``angle_error`` (rad, absolute)
-of the final pose are reported alongside. All but ``success_rate`` are lower-is-better, which is what
-:func:`vigor.evaluation.best_component` assumes for names outside ``HIGHER_IS_BETTER``.
+of the final pose are reported alongside; all but ``success_rate`` are lower-is-better.
 """
 
 from __future__ import annotations
@@ -66,7 +65,8 @@ import numpy as np
 import torch
 
 from vigor.promp import ProMP, linspace_centres
-from vigor.tasks.base import ArrayLike, ExpertDemonstrations, Task, as_tensor
+from vigor.tasks.base import ArrayLike, Task, as_tensor
+from vigor.tasks.box_pusher.physics import simulate
 from vigor.tasks.box_pusher.scene import BOX_HALF_SIZE, BOX_START
 
 NUM_STEPS = 50
@@ -91,8 +91,8 @@ BOX_POINTS = np.array(
 CORNERS = BOX_POINTS[:4]
 NUM_FEATURES = 19
 _CHUNK = 512  # samples per chunk of the descriptor computation (512 x 50 x 18 float32: 1.8 MB)
-#: Packaged expert dataset (``vigor/assets``), made by ``vigor demos generate box-pusher``.
-PACKAGED_DATASET = "box_pusher_demos.npz"
+#: Packaged expert dataset (next to this module), made by ``vigor demos generate box-pusher``.
+PACKAGED_DATASET = "demos.npz"
 
 
 def box_pusher_promp() -> ProMP:
@@ -111,7 +111,7 @@ def box_pusher_promp() -> ProMP:
 
 def packaged_dataset_path() -> Path:
     """The shipped expert dataset (36 contexts, all with 3 demonstrations each)."""
-    return Path(str(resources.files("vigor") / "assets" / PACKAGED_DATASET))
+    return Path(str(resources.files("vigor.tasks.box_pusher") / PACKAGED_DATASET))
 
 
 def box_points(poses: ArrayLike, points: np.ndarray = BOX_POINTS) -> torch.Tensor:
@@ -161,18 +161,7 @@ class BoxPusher(Task):
     #: left, 3 cm right of it) end up 1.4-3.7 cm apart after their searches, so 3 cm or the suggested
     #: 5 cm would call most of them one solution.
     versatility_threshold = 0.015
-    #: The packaged dataset: 36 contexts, all with 3 demonstrations (paper Table 1), six balanced blocks
-    #: of 6 (``vigor demos generate box-pusher``, about 1 core-minute per block). Every context has
-    #: demonstrations because that is what proves it reachable by one smooth push: the expert search
-    #: rejects some fresh draws of ``sample_contexts`` (large sideways offsets with large rotations), so
-    #: a context without demonstrations is not known to be solvable, and test contexts must be.
-    builtin_layout = (36, 36, 3)
-    #: How many of the packaged demonstration contexts ``builtin`` exposes: the first 6, one balanced
-    #: block (module docstring); the other 30 become test contexts, their demonstrations hidden. For 24
-    #: training contexts (the paper's Figure 9) pass the file itself: ``--demos <packaged_dataset_path()>
-    #: --set data.num_train_contexts=24``.
-    builtin_demo_contexts = 6
-    packaged_dataset = PACKAGED_DATASET
+    headline_metrics = ("distance_to_target",)
 
     def __init__(self, descriptor: str = "geometric", mode: str = "stage") -> None:
         super().__init__(box_pusher_promp(), descriptor)
@@ -257,8 +246,6 @@ class BoxPusher(Task):
     def simulate(self, trajectories: ArrayLike, mode: str | None = None):
         """Execute planned rod paths ``[N, T, 2]`` (m, world) in ``mode`` (default: the task's) and return
         the :class:`~vigor.tasks.box_pusher.physics.PushResult`."""
-        from vigor.tasks.box_pusher.physics import simulate
-
         paths = as_tensor(trajectories).detach().double().cpu().numpy()
         return simulate(paths, nthread=_simulation_threads(), mode=mode or self.mode)
 
@@ -268,64 +255,6 @@ class BoxPusher(Task):
 
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         return as_tensor(trajectories)
-
-    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
-        from vigor.demos.synthetic_box_pusher import box_pusher_expert
-
-        return box_pusher_expert(self, contexts, num_demos, rng)
-
-    def builtin_contexts_and_demos(
-        self, num_contexts: int, num_demo_contexts: int, num_demos: int, rng: np.random.Generator
-    ) -> tuple[np.ndarray, ExpertDemonstrations]:
-        """Hook of :func:`vigor.demos.builtin.builtin_dataset`: contexts whose first ``num_demo_contexts``
-        are reachable by the expert, in balanced blocks of 6, and their demonstrations."""
-        from vigor.demos.synthetic_box_pusher import expert_contexts_and_demos
-
-        return expert_contexts_and_demos(self, num_contexts, num_demo_contexts, num_demos, rng)
-
-    # ------------------------------------------------------------------ plots
-    def plot_policies(self, axes, paths, mean_paths, contexts, titles) -> None:
-        from vigor.plots import plot_box_pusher_policies
-
-        plot_box_pusher_policies(axes, paths, mean_paths, contexts, titles)
-
-    def extra_plots(
-        self, evaluation, contexts: np.ndarray, directory: Path, prefix: str = "test"
-    ) -> list[Path]:
-        """The paper's Figures 9 and 10 for an evaluation's policies, into ``directory``.
-
-        * ``{prefix}_final_poses.png``: final box poses (red) of each context's best component mean
-          against the target (green), up to 6 contexts, simulated in the ``stage`` mode;
-        * ``{prefix}_executed_{mode}.png`` for ``stage`` and ``panda``: planned (solid) and executed
-          (dotted) rod paths of 3 component means on the first context.
-
-        Args:
-            evaluation: a :class:`vigor.evaluation.PolicyEvaluation` (its ``mean_paths [C, K, T, 2]``
-                are the planned paths of the component means' samples, averaged).
-            contexts: ``[C, 3]``.
-
-        Returns:
-            The files written.
-        """
-        from vigor.plots import plot_box_final_poses, plot_executed_paths
-
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        count = min(6, len(contexts))
-        success = evaluation.component_metrics["distance_to_target"][:count]
-        best = np.argmin(success, axis=1)
-        means = evaluation.mean_paths[np.arange(count), best]  # [count, T, 2]
-        final = self.simulate(means, mode="stage").final_pose
-        written = [directory / f"{prefix}_final_poses.png"]
-        plot_box_final_poses(final, contexts[:count], written[0], paths=means)
-        order = np.argsort(evaluation.component_metrics["distance_to_target"][0])[:3]
-        planned = evaluation.mean_paths[0, order]
-        for mode in ("stage", "panda"):
-            result = self.simulate(planned, mode=mode)
-            file = directory / f"{prefix}_executed_{mode}.png"
-            plot_executed_paths(planned, result.rod_path, result.final_pose, contexts[0], file, mode)
-            written.append(file)
-        return written
 
 
 def pose_metrics(final_poses: torch.Tensor, contexts: ArrayLike) -> dict[str, torch.Tensor]:

@@ -11,12 +11,8 @@ import numpy as np
 import torch
 
 from vigor.promp import ProMP, linspace_centres
-from vigor.tasks.base import (
-    ArrayLike,
-    ExpertDemonstrations,
-    TwoTargetReacher,
-    as_tensor,
-)
+from vigor.tasks.base import ArrayLike, as_tensor
+from vigor.tasks.two_target import TwoTargetReacher
 
 NUM_LINKS = 5
 NUM_STEPS = 30
@@ -77,8 +73,6 @@ class PlanarReacher(TwoTargetReacher):
     descriptor_variants = ("geometric", "angles", "linkwise")
     versatility_threshold = 1.0
     target_radius = TARGET_RADIUS
-    #: Mirrors the human data: 200 contexts, the first 12 with 10 demonstrations each.
-    builtin_layout = (200, 12, 10)
 
     def __init__(self, descriptor: str = "geometric") -> None:
         super().__init__(planar_promp(), descriptor)
@@ -113,13 +107,3 @@ class PlanarReacher(TwoTargetReacher):
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         x, y = _end_effector_xy(as_tensor(trajectories).permute(2, 0, 1).contiguous())
         return torch.stack((x, y), dim=-1)
-
-    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
-        from vigor.demos.synthetic_planar import planar_expert
-
-        return planar_expert(self, contexts, num_demos, rng)
-
-    def plot_policies(self, axes, paths, mean_paths, contexts, titles) -> None:
-        from vigor.plots import plot_planar_policies
-
-        plot_planar_policies(axes, paths, mean_paths, contexts, titles, TARGET_RADIUS)

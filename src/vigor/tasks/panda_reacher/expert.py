@@ -14,7 +14,7 @@ shipped). Every demonstration is made in three stages, batched over all ``C * N`
    right onto target 1, then a high arc over the right side down into target 2). Within a mode, via-points,
    timing and the aim point inside each target (within 0.014 m of the centre) are jittered from ``rng``.
 2. **Raw trajectories** (``trajectories``, "as demonstrated"): batched damped-least-squares inverse
-   kinematics of joints 1-6 along the path on :mod:`vigor.tasks.panda_kinematics`, warm-started from the
+   kinematics of joints 1-6 along the path on :mod:`.kinematics`, warm-started from the
    previous step, with a null-space pull towards the start posture (it keeps the elbow up and the wrist
    down) and the joints clamped 0.05 rad inside their limits.
 3. **ProMP weights** (``weights``): the ridge fit of the raw trajectories (``task.promp.fit``), plus three
@@ -39,16 +39,15 @@ import torch
 
 from vigor.promp import ProMP
 from vigor.tasks.base import ExpertDemonstrations, Task
-from vigor.tasks.panda_kinematics import (
+from vigor.tasks.panda_reacher.kinematics import (
     JOINT_LIMITS,
     NUM_JOINTS,
     START_POSITION,
     grasp_target,
     grasp_target_and_jacobian,
 )
+from vigor.tasks.panda_reacher.task import TARGET_RADIUS
 
-#: The task's target radius (m).
-TARGET_RADIUS = 0.05
 #: Distance from a target centre within which the ProMP rollout of every demonstration must come (0.6 of
 #: the radius), so demonstrations keep a margin against small perturbations.
 MARGIN_RADIUS = 0.6 * TARGET_RADIUS

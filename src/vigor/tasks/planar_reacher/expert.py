@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from vigor.tasks.base import ExpertDemonstrations
-from vigor.tasks.planar_reacher import NUM_LINKS, PlanarReacher
+from vigor.tasks.planar_reacher.task import NUM_LINKS, PlanarReacher
 
 START = np.array([float(NUM_LINKS), 0.0])
 #: Distance from a target centre below which the optimisation counts a target as reached; the task's

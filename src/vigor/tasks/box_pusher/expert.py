@@ -27,6 +27,7 @@ import torch
 
 from vigor.tasks.base import ExpertDemonstrations, Task
 from vigor.tasks.box_pusher.scene import BOX_HALF_SIZE, BOX_START, ROD_RADIUS
+from vigor.tasks.box_pusher.task import NUM_STRATA, corner_distance, target_poses
 
 #: Lateral contact offsets (m, box frame, +y = left) of the three strategies: centre, left, right.
 STRATEGY_OFFSETS = (0.0, 0.03, -0.03)
@@ -69,8 +70,6 @@ def strategy_paths(contexts: np.ndarray, num_steps: int) -> np.ndarray:
 
 def _cost(task: Task, paths: np.ndarray, contexts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(cost, corner distance)`` ``[M]`` of planned paths ``[M, T, 2]`` in contexts ``[M, 3]``."""
-    from vigor.tasks.box_pusher.task import corner_distance, target_poses
-
     final = task.simulate(paths, mode="stage").final_pose
     distance = corner_distance(torch.as_tensor(final), target_poses(contexts)).numpy()
     second = paths[:, 2:] - 2 * paths[:, 1:-1] + paths[:, :-2]
@@ -169,8 +168,6 @@ def expert_contexts_and_demos(
     reach. They are kept in blocks of 6 that each hold every (residual stratum, side) cell once, so any
     prefix of ``6 k`` contexts is balanced; the remaining contexts are fresh draws (no demonstrations).
     """
-    from vigor.tasks.box_pusher.task import NUM_STRATA
-
     cells = 2 * NUM_STRATA
     if num_demo_contexts % cells:
         raise ValueError(f"num_demo_contexts must be a multiple of {cells} (balanced blocks)")

@@ -18,7 +18,8 @@ Three ways in, for three kinds of callers:
   iteration), joint-major ``[6, ...]`` in, ``[3, ...]`` out, the same element-wise formula on flat
   vectors in cache-sized chunks (4.6 M float32 configurations in about 0.2-0.3 s on one core, 4x faster
   than :func:`grasp_target` on ``[N, 6]``: trailing axes of length 3 to 6 are slow in torch);
-* :func:`panda_mjcf_path`: a MuJoCo model of the same arm (``vigor/assets/panda.xml``), for simulated tasks.
+* :func:`panda_mjcf_path`: a MuJoCo model of the same arm (``panda.xml`` beside this module), for simulated
+  tasks.
 """
 
 from __future__ import annotations
@@ -75,9 +76,9 @@ _CHUNK = 8192
 
 
 def panda_mjcf_path() -> Path:
-    """Path of the MuJoCo model ``vigor/assets/panda.xml`` (bodies ``link0``..``link7``, ``hand``, site
+    """Path of the MuJoCo model ``panda.xml`` beside this module (bodies ``link0``..``link7``, ``hand``, site
     ``grasptarget``, joints ``joint1``..``joint7``, position actuators ``actuator1``..``actuator7``)."""
-    return Path(str(resources.files("vigor") / "assets" / "panda.xml"))
+    return Path(str(resources.files("vigor.tasks.panda_reacher") / "panda.xml"))
 
 
 # ------------------------------------------------------------------------------------------- fast path

@@ -14,19 +14,15 @@ import numpy as np
 import torch
 
 from vigor.promp import ProMP, linspace_centres
-from vigor.tasks.base import (
-    ArrayLike,
-    ExpertDemonstrations,
-    TwoTargetReacher,
-    as_tensor,
-)
-from vigor.tasks.panda_kinematics import (
+from vigor.tasks.base import ArrayLike, as_tensor
+from vigor.tasks.panda_reacher.kinematics import (
     NUM_LINK_POINTS,
     START_POSITION,
     grasp_target,
     grasp_target_joint_major,
     link_origins,
 )
+from vigor.tasks.two_target import TwoTargetReacher
 
 NUM_JOINTS = 6
 NUM_STEPS = 50
@@ -60,7 +56,7 @@ class PandaReacher(TwoTargetReacher):
       sums, the original Panda code averages);
     * ``angles`` (12): the 6 joint angles followed by the 6 context values;
     * ``jointwise`` (``2 L + 12``): distances of each of the ``L`` moving link points (see
-      :func:`~vigor.tasks.panda_kinematics.link_origins`) to both targets (point-major: p1t1, p1t2, ...),
+      :func:`~.kinematics.link_origins`) to both targets (point-major: p1t1, p1t2, ...),
       then the 6 per-joint squared velocities and the 6 per-joint squared accelerations.
     """
 
@@ -71,9 +67,6 @@ class PandaReacher(TwoTargetReacher):
     #: the target radius, as the planar threshold (1.0 for targets of radius 0.5).
     versatility_threshold = 2 * TARGET_RADIUS
     target_radius = TARGET_RADIUS
-    plot_projection = "3d"
-    #: The original data's layout: 101 contexts, the first 6 with 10 demonstrations each.
-    builtin_layout = (101, 6, 10)
 
     def __init__(self, descriptor: str = "geometric") -> None:
         super().__init__(panda_promp(), descriptor)
@@ -101,21 +94,11 @@ class PandaReacher(TwoTargetReacher):
         return out
 
     def link_points(self, trajectories: torch.Tensor) -> torch.Tensor:
-        """The moving link points of :func:`~vigor.tasks.panda_kinematics.link_origins`, ``[N, T, L, 3]``."""
+        """The moving link points of :func:`~.kinematics.link_origins`, ``[N, T, L, 3]``."""
         return link_origins(trajectories)
 
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         return grasp_target(as_tensor(trajectories))
-
-    def expert(self, contexts: np.ndarray, num_demos: int, rng: np.random.Generator) -> ExpertDemonstrations:
-        from vigor.demos.synthetic_panda import panda_expert
-
-        return panda_expert(self, contexts, num_demos, rng)
-
-    def plot_policies(self, axes, paths, mean_paths, contexts, titles) -> None:
-        from vigor.plots import plot_3d_policies
-
-        plot_3d_policies(axes, paths, mean_paths, contexts, titles, TARGET_RADIUS, WORKSPACE)
 
 
 __all__ = ["NUM_LINK_POINTS", "PandaReacher", "panda_promp"]

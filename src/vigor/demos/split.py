@@ -1,0 +1,95 @@
+"""A run's data: train contexts with their demonstrations and test contexts without, drawn from a dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from vigor.config import Config
+from vigor.demos.dataset import DemoDataset
+from vigor.errors import UserError
+from vigor.tasks.base import Task
+
+
+@dataclass
+class ExperimentData:
+    """Contexts and expert demonstrations of one run.
+
+    Attributes:
+        train_contexts: ``[Ct, c]`` contexts with demonstrations; test_contexts: ``[Cs, c]`` without.
+        train_ids, test_ids: their indices into the dataset's ``contexts``.
+        expert_trajectories: ``[Ct, n, T, dof]`` the demonstrations the discriminators see (ProMP rollouts
+            of the fitted weights, or the raw demonstrations for ``data.demonstrations=raw``).
+        expert_weights: ``[Ct, n, D]`` ProMP parameters of the demonstrations (None without weights).
+    """
+
+    train_contexts: np.ndarray
+    test_contexts: np.ndarray
+    train_ids: np.ndarray
+    test_ids: np.ndarray
+    expert_trajectories: np.ndarray
+    expert_weights: np.ndarray | None
+
+    @property
+    def contexts(self) -> np.ndarray:
+        """All contexts, train first: ``[Ct + Cs, c]``."""
+        return np.concatenate((self.train_contexts, self.test_contexts))
+
+
+def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) -> ExperimentData:
+    """Draw train contexts among those with demonstrations and test contexts among the rest.
+
+    Each context's demonstrations are shuffled before the first ``demos_per_context`` are kept, all from
+    one generator seeded by ``config.seed`` (as in the original code, the same seed gives every method the
+    same split).
+    """
+    data = config.data
+    rng = np.random.default_rng(config.seed)
+    num_demo_contexts, num_demos = dataset.trajectories.shape[:2]
+    if data.num_train_contexts > num_demo_contexts:
+        raise UserError(
+            f"{source}: has {num_demo_contexts} contexts with demonstrations, "
+            f"data.num_train_contexts={data.num_train_contexts} asks for more"
+        )
+    if data.demos_per_context > num_demos:
+        raise UserError(
+            f"{source}: has {num_demos} demonstrations per context, "
+            f"data.demos_per_context={data.demos_per_context} asks for more"
+        )
+    if data.demonstrations == "promp" and dataset.weights is None:
+        raise UserError(f"{source}: has no ProMP weights; use --set data.demonstrations=raw")
+    order = np.stack([rng.permutation(num_demos) for _ in range(num_demo_contexts)])
+    chosen = rng.choice(num_demo_contexts, data.num_train_contexts, replace=False)
+    train_ids = dataset.demo_context_ids[chosen]
+    remaining = np.setdiff1d(np.arange(len(dataset.contexts)), train_ids)
+    if data.num_test_contexts > len(remaining):
+        raise UserError(
+            f"{source}: has {len(remaining)} contexts besides the training ones, "
+            f"data.num_test_contexts={data.num_test_contexts} asks for more"
+        )
+    test_ids = rng.choice(remaining, data.num_test_contexts, replace=False)
+    keep = order[chosen, : data.demos_per_context]  # [Ct, n]
+    rows = chosen[:, None]
+    weights = None if dataset.weights is None else dataset.weights[rows, keep]
+    if data.demonstrations == "promp":
+        trajectories = task.trajectories(weights.reshape(-1, weights.shape[-1])).numpy()
+        trajectories = trajectories.reshape(*keep.shape, *trajectories.shape[1:])
+    else:
+        trajectories = dataset.trajectories[rows, keep]
+    return ExperimentData(
+        train_contexts=dataset.contexts[train_ids],
+        test_contexts=dataset.contexts[test_ids],
+        train_ids=train_ids,
+        test_ids=test_ids,
+        expert_trajectories=trajectories,
+        expert_weights=weights,
+    )
+
+
+def expert_descriptors(task: Task, data: ExperimentData) -> torch.Tensor:
+    """The experts' descriptors ``[Ct * n, T, F]``, in context order."""
+    Ct, n = data.expert_trajectories.shape[:2]
+    flat = data.expert_trajectories.reshape(Ct * n, *data.expert_trajectories.shape[2:])
+    return task.descriptors(flat, np.repeat(data.train_contexts, n, axis=0))

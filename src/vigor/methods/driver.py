@@ -1,0 +1,262 @@
+"""The loop every method runs in, and the base class a method implements.
+
+The roles are those of Stable-Baselines3's ``BaseAlgorithm``: a method (a :class:`Method` subclass, one file
+in ``vigor/methods/``) holds its config sections, its state and its update; the driver :func:`train` owns
+everything else, the same for every method:
+
+1. the method builds its initial state from the seed (:meth:`Method.setup`); on ``--resume`` the last
+   checkpoint is restored into it, and rows written after that checkpoint are dropped;
+2. an optional one-off phase (:meth:`Method.prepare`, e.g. EM+D-REX's reward learning);
+3. iterations of :meth:`Method.update` until :meth:`Method.finished`, each followed by an evaluation of the
+   train and test policies (every ``evaluation.every`` iterations and after the last), a row of
+   ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
+4. ``summary.json`` and the plots of the final policies.
+
+A checkpoint is the method's :meth:`Method.state_dict` plus what the driver adds: ``iteration`` (completed
+iterations), ``elapsed_s``, torch's global generator state and ``policies`` (the current policies, which
+``vigor evaluate`` and ``vigor plot`` read for every method).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any, ClassVar
+
+import torch
+
+from vigor.config import Config
+from vigor.demos.split import ExperimentData
+from vigor.errors import UserError
+from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits, split_summary
+from vigor.plots import plot_learning_curves, plot_policy_paths
+from vigor.policy.gmm import GaussianMixtures
+from vigor.runs import RunDirectory
+from vigor.runtime import PhaseTimer
+from vigor.tasks import task_spec
+from vigor.tasks.base import Task
+
+#: Called after every iteration with (completed, total, metrics row), in the method's progress unit.
+ProgressCallback = Callable[[int, int, dict[str, float]], None]
+#: The per-iteration tables of a run directory.
+ROW_FILES = ("metrics.csv", "timings.csv")
+
+
+class RunClock:
+    """Wall time of a run across resumes; only time inside :meth:`running` blocks counts."""
+
+    def __init__(self, elapsed_s: float = 0.0) -> None:
+        self._elapsed_s = elapsed_s
+        self._started: float | None = None
+
+    @contextmanager
+    def running(self) -> Iterator[None]:
+        self._started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._elapsed_s += time.perf_counter() - self._started
+            self._started = None
+
+    def __call__(self) -> float:
+        """Seconds so far, including the running block's."""
+        running = 0.0 if self._started is None else time.perf_counter() - self._started
+        return self._elapsed_s + running
+
+
+class Method(ABC):
+    """A learning method. The constructor only stores; :meth:`setup` builds the state (scikit-learn's
+    rule), and :func:`train` runs it.
+
+    Class attributes:
+        name: the method's name on the command line.
+        sections: the config sections it uses, name -> dataclass (``config.<name>`` in its code).
+        progress_unit: what :meth:`progress` counts (``iterations``, ``epochs``).
+    """
+
+    name: ClassVar[str]
+    sections: ClassVar[dict[str, type]] = {}
+    progress_unit: ClassVar[str] = "iterations"
+
+    def __init__(self, config: Config, task: Task, data: ExperimentData) -> None:
+        self.config, self.task, self.data = config, task, data
+
+    @classmethod
+    def check_config(cls, config: Config, task: Task) -> None:
+        """Raise ``UserError`` for settings this method cannot run with on ``task`` (before any work)."""
+        return None
+
+    # ------------------------------------------------------------------ what every method writes
+    @abstractmethod
+    def setup(self) -> None:
+        """Build the initial state from ``config.seed`` (also before a checkpoint is restored into it)."""
+
+    @abstractmethod
+    def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
+        """One iteration (0-based ``iteration``); returns its metrics (``metrics.csv`` columns)."""
+
+    @abstractmethod
+    def policies(self) -> GaussianMixtures:
+        """The current policies: one mixture per context, the train contexts first, then the test ones."""
+
+    @abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything :meth:`load_state_dict` needs to continue bit-identically (tensors, numbers, strings
+        and plain containers only)."""
+
+    @abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a checkpoint (it also holds the driver's entries, see the module docstring)."""
+
+    # ------------------------------------------------------------------ what a method may change
+    def prepare(
+        self, run: RunDirectory, checkpoint: dict | None, clock: RunClock, save: Callable[[], None]
+    ) -> None:
+        """A one-off phase before the first iteration, skipped when its result is in the restored state.
+
+        Args:
+            checkpoint: the checkpoint found on resume (also one written inside this phase), else None.
+            clock: the run's clock (running during this call); ``save`` writes a full checkpoint.
+        """
+        return None
+
+    @property
+    def num_iterations(self) -> int:
+        return self.config.iterations
+
+    def finished(self, iteration: int) -> bool:
+        """Whether training is over after ``iteration`` completed iterations."""
+        return iteration >= self.num_iterations
+
+    def progress(self, iteration: int) -> tuple[int, int]:
+        """``(done, total)`` in :attr:`progress_unit` after ``iteration`` completed iterations."""
+        return iteration, self.num_iterations
+
+    def summary_extras(self) -> dict[str, Any]:
+        """Entries the method adds to ``summary.json``."""
+        return {}
+
+
+# ---------------------------------------------------------------------------------------------- driver
+def evaluate(method: Method, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+    """Evaluate ``method``'s current policies with the evaluation generator of ``iteration``."""
+    config = method.config
+    return evaluate_splits(
+        method.task,
+        method.policies(),
+        method.data,
+        config.evaluation.samples_per_component,
+        config.seed,
+        iteration,
+    )
+
+
+def train(
+    method: Method, run: RunDirectory, resume: bool = False, progress: ProgressCallback | None = None
+) -> dict[str, Any]:
+    """Run ``method`` to the end in ``run`` (module docstring); returns the summary."""
+    config = method.config
+    method.setup()
+    checkpoint = run.load_checkpoint() if resume else None
+    clock = RunClock(checkpoint["elapsed_s"] if checkpoint is not None else 0.0)
+    iteration = 0
+    if checkpoint is not None and "iteration" in checkpoint:
+        method.load_state_dict(checkpoint)
+        torch.set_rng_state(checkpoint["torch_rng"])
+        iteration = checkpoint["iteration"]
+
+    def save() -> None:
+        run.save_checkpoint(
+            {
+                **method.state_dict(),
+                "iteration": iteration,
+                "elapsed_s": clock(),
+                "torch_rng": torch.get_rng_state(),
+                "policies": method.policies().state_dict(),
+            }
+        )
+
+    if progress is not None:  # the run's inputs are read and checked: from here on it runs
+        progress(*method.progress(iteration), {})
+    with clock.running():
+        method.prepare(run, checkpoint, clock, save)
+    for name in ROW_FILES:
+        run.truncate_rows(name, iteration - 1)
+    splits = None
+    while not method.finished(iteration):
+        started = time.perf_counter()
+        timer = PhaseTimer()
+        with clock.running():
+            metrics = method.update(iteration, timer)
+            if method.finished(iteration + 1) or iteration % config.evaluation.every == 0:
+                with timer("evaluation"):
+                    evaluation_row, splits = evaluate(method, iteration)
+                metrics.update(evaluation_row)
+        row: dict[str, float] = {"iteration": iteration, "wall_time_s": clock(), **metrics}
+        run.append_row("metrics.csv", row)
+        run.append_row(
+            "timings.csv", {"iteration": iteration, **timer.seconds, "total": time.perf_counter() - started}
+        )
+        iteration += 1
+        save()
+        if progress is not None:
+            progress(*method.progress(iteration), row)
+    if splits is None:  # resumed after the last iteration had already run
+        _, splits = evaluate(method, iteration - 1)
+    summary = build_summary(config, method.task, method.data, splits, clock())
+    summary.update(method.summary_extras())
+    run.write_summary(summary)
+    write_plots(run, config, method.task, method.data, splits)
+    return summary
+
+
+def final_policies(run: RunDirectory) -> tuple[GaussianMixtures, int]:
+    """The policies of a run's last checkpoint and the index of the iteration that produced them."""
+    checkpoint = run.load_checkpoint()
+    if checkpoint is None or "policies" not in checkpoint or "iteration" not in checkpoint:
+        raise UserError(
+            f"{run.checkpoints}: no checkpoint with policies (has the run completed an iteration?)"
+        )
+    return GaussianMixtures.from_state_dict(checkpoint["policies"]), int(checkpoint["iteration"]) - 1
+
+
+# ---------------------------------------------------------------------------------------------- results
+def build_summary(
+    config: Config,
+    task: Task,
+    data: ExperimentData,
+    splits: dict[str, PolicyEvaluation],
+    wall_time_s: float | None = None,
+) -> dict[str, Any]:
+    """The ``summary.json`` content: run identity, wall time (when given), each split, and the experts."""
+    summary: dict[str, Any] = {
+        "task": config.task,
+        "method": config.method,
+        "seed": config.seed,
+        "iterations": config.iterations,
+    }
+    if wall_time_s is not None:
+        summary["wall_time_s"] = wall_time_s
+    for split, evaluation in splits.items():
+        summary[split] = split_summary(task, evaluation)
+    summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
+    return summary
+
+
+def write_plots(
+    run: RunDirectory, config: Config, task: Task, data: ExperimentData, splits: dict[str, PolicyEvaluation]
+) -> None:
+    """The task figures of each split's final policies and the learning curves, into ``run.plots``."""
+    spec = task_spec(task.name)
+    run.plots.mkdir(parents=True, exist_ok=True)
+    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
+        title = f"{config.method} on {config.task}: {split} contexts"
+        plot_policy_paths(
+            spec, task, splits[split], contexts, run.plots / f"{split}_policies.png", title=title
+        )
+        for figure in spec.figures:
+            figure(task, splits[split], contexts, run.plots, split)
+    metrics = ("success_rate", *task.headline_metrics)
+    plot_learning_curves(run.read_rows("metrics.csv"), run.plots / "learning_curves.png", metrics)

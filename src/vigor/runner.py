@@ -1,0 +1,128 @@
+"""What ``vigor train``, ``vigor evaluate`` and ``vigor plot`` do, as library functions.
+
+Config resolution, in order (later wins): each section's dataclass defaults, the task's packaged config of
+the method (``vigor/tasks/<task>/configs/<method>.yaml``: the paper's tables), a user ``--config`` file,
+the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value is checked when
+it is set and the method's own checks run once the config is complete, so bad settings fail before any
+work starts. The resolved config is saved as ``config.yaml`` in every run directory.
+
+Example::
+
+    from vigor.runner import resolve_config, train
+    config = resolve_config("planar-reacher", "vigor", overrides=["policy.num_components=3"], seed=1)
+    summary = train(config, "runs/planar-s1")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from vigor.config import Config, build_config, check_sections, parse_set, read_yaml
+from vigor.demos import load_demos
+from vigor.demos.split import ExperimentData, split_data
+from vigor.evaluation import PolicyEvaluation, evaluate_splits
+from vigor.methods import method_class
+from vigor.methods.driver import ProgressCallback, final_policies
+from vigor.methods.driver import train as run_method
+from vigor.runs import RunDirectory
+from vigor.tasks import get_task, task_spec
+from vigor.tasks.base import Task
+
+
+def packaged_config(task: str, method: str) -> Path | None:
+    """The task's packaged config file of ``method`` (None when the task ships none: then every section's
+    defaults apply, which are the Planar Reacher's paper values)."""
+    return task_spec(task).config_file(method)
+
+
+def resolve_config(
+    task: str,
+    method: str = "vigor",
+    config_file: Path | str | None = None,
+    overrides: list[str] | None = None,
+    **flags: Any,
+) -> Config:
+    """The resolved config of a run of ``method`` on ``task`` (module docstring); ``UserError`` naming
+    the source and key of the first bad value."""
+    sections = method_class(method).sections
+    layers: list[tuple[dict[str, Any], str]] = []
+    packaged = packaged_config(task, method)
+    if packaged is not None:
+        layers.append((read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"))
+    if config_file is not None:
+        layers.append((read_yaml(Path(config_file)), str(config_file)))
+    layers.append((parse_set(overrides or []), "--set"))
+    layers.append(({k: v for k, v in flags.items() if v is not None}, "command line"))
+    config = build_config(task, method, sections, layers)
+    check_config(config, "settings")
+    return config
+
+
+def check_config(config: Config, source: str) -> None:
+    """The checks between fields and against the task (descriptor variant, surrogate samples, ...)."""
+    check_sections(config, source)
+    method_class(config.method).check_config(config, get_task(config.task, config.descriptor))
+
+
+def read_run_config(run: RunDirectory) -> Config:
+    """The resolved config a run directory was started with."""
+    values = run.read_config_values()
+    where = str(run.path / "config.yaml")
+    task, method = values.get("task"), values.get("method")
+    if not isinstance(task, str) or not isinstance(method, str):
+        raise run.damaged("config.yaml", "names no task and method")
+    values = {k: v for k, v in values.items() if k != "vigor_version"}
+    sections = method_class(method).sections
+    config = build_config(task_spec(task).name, method, sections, [(values, where)])
+    check_config(config, where)
+    return config
+
+
+def prepare(config: Config) -> tuple[Task, ExperimentData]:
+    """The task and the run's data (train/test split of the demonstrations) of a resolved config."""
+    task = get_task(config.task, config.descriptor)
+    dataset = load_demos(config.data.demos, task)
+    source = "built-in demonstrations" if config.data.demos == "builtin" else config.data.demos
+    return task, split_data(config, task, dataset, source)
+
+
+def train(
+    config: Config,
+    run: RunDirectory | Path | str,
+    resume: bool = False,
+    progress: ProgressCallback | None = None,
+) -> dict[str, Any]:
+    """Train ``config.method`` on ``config.task``, writing the run directory ``run``; returns the summary.
+
+    With ``resume``, continue the run from its last checkpoint (``config`` is the run's own, see
+    :func:`read_run_config`).
+    """
+    run = run if isinstance(run, RunDirectory) else RunDirectory(run)
+    task, data = prepare(config)
+    run.write_config(config)
+    method = method_class(config.method)(config, task, data)
+    return run_method(method, run, resume=resume, progress=progress)
+
+
+def evaluate_run(
+    run: RunDirectory, samples: int | None = None
+) -> tuple[Config, Task, ExperimentData, dict[str, PolicyEvaluation]]:
+    """Re-evaluate the policies of a run's last checkpoint (optionally with ``samples`` per component),
+    with the evaluation generator of the iteration that produced them."""
+    config = read_run_config(run)
+    if samples is not None:
+        config.evaluation.samples_per_component = samples
+    task, data = prepare(config)
+    policies, iteration = final_policies(run)
+    C, _, D = policies.means.shape
+    if C != len(data.contexts) or D != task.promp.num_params:
+        raise run.damaged(
+            "checkpoints/state.pt",
+            f"holds policies of {C} contexts x {D} parameters; its config.yaml describes "
+            f"{len(data.contexts)} contexts x {task.promp.num_params}",
+        )
+    _, splits = evaluate_splits(
+        task, policies, data, config.evaluation.samples_per_component, config.seed, iteration
+    )
+    return config, task, data, splits
