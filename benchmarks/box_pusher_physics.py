@@ -1,15 +1,16 @@
 """Convergence and speed of the Box Pusher physics: which settings are accurate enough, and fastest.
 
-    python benchmarks/box_pusher_physics.py            # the full table (about 6 minutes on 2 cores)
+    python benchmarks/box_pusher_physics.py            # the full table
     python benchmarks/box_pusher_physics.py --quick    # fewer timing episodes and repeats
 
-Every candidate setting simulates the 9 named reference pushes (``physics.reference_pushes``) and 64 seeded
-random pushes (``physics.random_pushes``) and is compared with the 0.5 ms reference
-(``physics.REFERENCE_SETTINGS``); it passes when every push's final box pose is within 2 mm and 0.02 rad of
-the reference's. The chosen setting is the passing one with the fewest physics steps per episode, and
-among those the one with the largest margin (the per-step costs of the solvers and integrators differ by
-less than this shared machine's timing noise). Throughput is episodes per second (a 2.5 s push plus 0.5 s
-settling) on 1 and 2 threads, the best of several repeats on ``--episodes`` perturbed reference pushes.
+Every candidate setting simulates the named reference pushes (``convergence.reference_pushes``) and
+``--random`` seeded random pushes (``convergence.random_pushes``) and is compared with the 0.5 ms
+reference (``convergence.REFERENCE_SETTINGS``); it passes when every push's final box pose is within
+``convergence.POSITION_TOLERANCE`` and ``convergence.ANGLE_TOLERANCE`` of the reference's. The chosen
+setting is the passing one with the fewest physics steps per episode, and among those the one with the
+largest margin (the per-step costs of the solvers and integrators differ by less than this shared
+machine's timing noise). Throughput is episodes per second (a 2.5 s push plus 0.5 s settling) on 1 and 2
+threads, the best of several repeats on ``--episodes`` perturbed reference pushes.
 
 Also printed: the reference's own noise (0.25 ms against 0.5 ms), the free box (``box_joints="free"``)
 against its own 0.5 ms reference, and the three simulation backends at the chosen setting.
@@ -26,18 +27,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from vigor.tasks.box_pusher.physics import (  # noqa: E402
+from vigor.tasks.box_pusher.convergence import (  # noqa: E402
     ANGLE_TOLERANCE,
-    BACKENDS,
     POSITION_TOLERANCE,
     REFERENCE_SETTINGS,
-    PushSettings,
     convergence_errors,
     random_pushes,
     reference_pushes,
-    simulate,
-    with_options,
 )
+from vigor.tasks.box_pusher.physics import BACKENDS, PushSettings, simulate, with_options  # noqa: E402
 
 
 @dataclass
@@ -88,7 +86,11 @@ def timing_paths(episodes: int, seed: int = 0) -> np.ndarray:
 
 
 def throughput(
-    settings: PushSettings, paths: np.ndarray, nthread: int, repeats: int, backend="batch",
+    settings: PushSettings,
+    paths: np.ndarray,
+    nthread: int,
+    repeats: int,
+    backend="batch",
     mode: str = "stage",
 ) -> float:
     """Episodes per second, best of ``repeats``."""
@@ -176,8 +178,10 @@ def main() -> None:
     # the arm (``mode="panda"``: the Panda MJCF, IK every few steps) at the default settings; the stage at
     # the same settings is the ``batch`` line above when the chosen setting is the default
     rates = [throughput(PushSettings(), paths, n, args.repeats, mode="panda") for n in (1, 2)]
-    print(f"\npanda mode at the default settings, episodes/s: 1 thread {rates[0]:6.1f}   "
-          f"2 threads {rates[1]:6.1f}")
+    print(
+        f"\npanda mode at the default settings, episodes/s: 1 thread {rates[0]:6.1f}   "
+        f"2 threads {rates[1]:6.1f}"
+    )
 
 
 if __name__ == "__main__":

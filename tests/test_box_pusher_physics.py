@@ -6,12 +6,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from vigor.tasks.box_pusher.convergence import convergence_errors, reference_pushes
 from vigor.tasks.box_pusher.physics import (
     BACKENDS,
     START_CLEARANCE,
     PushSettings,
-    convergence_errors,
-    reference_pushes,
     resolve_start,
     simulate,
     with_options,
@@ -174,8 +173,8 @@ def test_invalid_inputs() -> None:
 
 
 def test_reduced_convergence_check() -> None:
-    """The default settings against the 0.5 ms reference on two rotating pushes (the full check, on 73
-    pushes, is benchmarks/box_pusher_physics.py)."""
+    """The default settings against the 0.5 ms reference on two rotating pushes (the full check is
+    benchmarks/box_pusher_physics.py)."""
     pushes = {name: PUSHES[name] for name in ("left", "curve")}
     errors = convergence_errors(PushSettings(), pushes=pushes)
     assert errors.within_tolerance, (errors.position, errors.angle)

@@ -24,34 +24,11 @@ Batched simulation runs on ``mujoco.batch.Batch`` (default), ``mujoco.rollout`` 
 ``MjData``; every backend gives bit-identical results for any thread count and batch composition (the
 servo targets are computed without BLAS for this, see ``_Schedule``).
 
-Chosen settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
+Default settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
 cones, impratio 3, tolerance 1e-10, Euler integrator (fancy_gym's values), servo targets every step,
-cubic interpolation, 2.5 s push + 0.5 s settling. ``benchmarks/box_pusher_physics.py`` compares candidates
-with a 0.5 ms reference (``REFERENCE_SETTINGS``) on 73 pushes, the 9 of ``reference_pushes`` and 64 of
-``random_pushes``; a setting passes when every final box pose is within 2 mm and 0.02 rad. Measured on
-the reference machine (2 shared vCPUs; throughput best of 3 x 64 episodes, the host fully loaded by
-other jobs, so 2 threads did not help: the process got 2/3 of a core in all):
-
-=====================================  ==============  ==============  ======  ====  ====  ====
-setting                                named mm / rad  random mm/rad   fails   ep/s  ep/s  pass
-                                                                               1 th  2 th
-=====================================  ==============  ==============  ======  ====  ====  ====
-0.25 ms (the reference's own noise)    0.57 / 0.0088   1.65 / 0.0139   0
-1 ms newton euler                      0.66 / 0.0073   2.01 / 0.0106   1       30    28    no
-2 ms newton euler (chosen)             1.10 / 0.0096   1.36 / 0.0179   0       54    52    yes
-2 ms cg euler                          1.10 / 0.0096   1.48 / 0.0179   0       47    45    yes
-2 ms newton implicitfast               1.09 / 0.0062   3.62 / 0.0154   2       53    47    no
-2 ms newton implicitfast, ctrl 10 ms   2.02 / 0.0123   3.44 / 0.0155   3       53    50    no
-4 ms newton euler                      1.70 / 0.0140   4.13 / 0.0191   5       111   96    no
-4 ms newton implicitfast, ctrl 20 ms   4.23 / 0.0195   4.45 / 0.0208   7       103   107   no
-2 ms newton implicitfast pyramidal     98 / 0.33       199 / 0.39      70      75    77    no
-10 ms newton implicitfast              7.70 / 0.0452   10.5 / 0.0634   37      237   222   no
-=====================================  ==============  ==============  ======  ====  ====  ====
-
-The tails are at the level of the reference's own noise: off-centre pushes are sensitive (a 1 um change
-of the plan moved a final pose by up to 0.1 mm at 2 ms and up to 2 mm at 0.5 ms), so 1 ms failing one
-random push by 0.01 mm while 2 ms passes is chance, not accuracy. The 9 named pushes alone would also
-pass 4 ms; the random pushes are what rule it out.
+cubic interpolation, 2.5 s push + 0.5 s settling. They are the passing setting with the fewest physics
+steps per episode in the convergence study (``convergence.py``, run in full by
+``benchmarks/box_pusher_physics.py``), which compares candidate settings with a finer-step reference.
 """
 
 from __future__ import annotations
@@ -510,118 +487,6 @@ def simulate(
         start=start,
         start_adjusted=adjusted,
         final_tilt=tilt[:, -1].copy(),
-    )
-
-
-# ------------------------------------------------------------------------------------ convergence check
-#: The reference of the convergence check: a 0.5 ms step with MuJoCo's default (Euler) integrator, the
-#: solver and cone of fancy_gym (Newton, elliptic, tolerance 1e-10), controls every step.
-REFERENCE_SETTINGS = PushSettings(options=PhysicsOptions(timestep=0.0005, integrator="euler"))
-POSITION_TOLERANCE = 0.002  # m
-ANGLE_TOLERANCE = 0.02  # rad
-
-
-def _minimum_jerk(start: np.ndarray, end: np.ndarray, num_knots: int) -> np.ndarray:
-    """``[T, 2]`` straight path from ``start`` to ``end`` with a minimum-jerk (smooth, rest-to-rest)
-    timing, the shape of a calm hand-guided push."""
-    s = np.linspace(0.0, 1.0, num_knots)[:, None]
-    return start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (np.asarray(end) - start)
-
-
-def reference_pushes(num_knots: int = 50) -> dict[str, np.ndarray]:
-    """The convergence check's planned paths ``[T, 2]`` by name; each starts 4 cm clear of the box.
-
-    * ``straight``: along +x through the box centre, 30 cm (translation only);
-    * ``left`` / ``right``: the same 3 cm to the left (+y) / right (-y) of the centre: the box turns
-      clockwise / anticlockwise while it is pushed;
-    * ``long``: along +y from the box's -y side through its centre, 45 cm, faster (peak 0.34 m/s);
-    * ``curve``: a quadratic Bezier curve that starts along +x and bends to the left;
-    * ``towards``: along -x from the far side towards the robot, 2 cm to the left, 25 cm;
-    * ``corner``: along +x 4 cm to the left, 30 cm: the rod slides off the box's corner;
-    * ``nudge``: along +x through the centre, 8 cm: the box moves about 3 cm, then static friction holds it;
-    * ``inside``: starts 3 cm inside the box's -x face, 1 cm to the left, then 20 cm along +x: the rod
-      starts moved out of the box (``resolve_start``) and the servo shoves the box away at once.
-    """
-    x0, y0 = BOX_START[:2]
-    clear = BOX_HALF_SIZE[0] + ROD_RADIUS + 0.04
-    behind, beyond, side = x0 - clear, x0 + clear, y0 - BOX_HALF_SIZE[1] - ROD_RADIUS - 0.04
-
-    def along_x(start: float, length: float, offset: float) -> np.ndarray:
-        return _minimum_jerk(np.array([start, y0 + offset]), [start + length, y0 + offset], num_knots)
-
-    pushes = {
-        "straight": along_x(behind, 0.30, 0.0),
-        "left": along_x(behind, 0.30, 0.03),
-        "right": along_x(behind, 0.30, -0.03),
-        "long": _minimum_jerk(np.array([x0, side]), [x0, y0 + 0.35], num_knots),
-    }
-    s = _minimum_jerk(np.zeros(1), np.ones(1), num_knots)
-    control = np.array([[behind, y0], [x0 + 0.15, y0], [x0 + 0.22, y0 + 0.15]])
-    pushes["curve"] = (1 - s) ** 2 * control[0] + 2 * s * (1 - s) * control[1] + s**2 * control[2]
-    pushes["towards"] = along_x(beyond, -0.25, 0.02)
-    pushes["corner"] = along_x(behind, 0.30, 0.04)
-    pushes["nudge"] = along_x(behind, 0.08, 0.0)
-    pushes["inside"] = along_x(x0 - BOX_HALF_SIZE[0] + 0.03, 0.20, 0.01)
-    return pushes
-
-
-@dataclass
-class ConvergenceErrors:
-    """Final-pose errors of candidate settings against the reference, per reference push.
-
-    Attributes:
-        names: the pushes; position: ``[P]`` box-centre distance (m); angle: ``[P]`` |yaw difference|
-            (rad); reference, candidate: ``[P, 3]`` final poses.
-    """
-
-    names: list[str]
-    position: np.ndarray
-    angle: np.ndarray
-    reference: np.ndarray
-    candidate: np.ndarray
-
-    @property
-    def within_tolerance(self) -> bool:
-        return bool((self.position <= POSITION_TOLERANCE).all() and (self.angle <= ANGLE_TOLERANCE).all())
-
-
-def random_pushes(count: int, seed: int = 0, num_knots: int = 50) -> dict[str, np.ndarray]:
-    """``count`` seeded random straight pushes ``[T, 2]`` (names ``random-00``, ...), the validation set
-    of the convergence check: a direction uniform on the circle, a lateral offset of the push line from
-    the box centre uniform in +-4.5 cm (up to the corner), a start 2-5 cm behind a 6 cm circle around the
-    centre (near the corners inside the box, then moved out by ``resolve_start``), 10-35 cm long."""
-    rng = np.random.default_rng(seed)
-    pushes = {}
-    for i in range(count):
-        angle = rng.uniform(0.0, 2.0 * np.pi)
-        direction = np.array([math.cos(angle), math.sin(angle)])
-        normal = np.array([-direction[1], direction[0]])
-        offset, gap, length = rng.uniform(-0.045, 0.045), rng.uniform(0.02, 0.05), rng.uniform(0.10, 0.35)
-        start = BOX_START[:2] - (0.06 + gap) * direction + offset * normal
-        pushes[f"random-{i:02d}"] = _minimum_jerk(start, start + length * direction, num_knots)
-    return pushes
-
-
-def convergence_errors(
-    candidate: PushSettings,
-    reference: PushSettings = REFERENCE_SETTINGS,
-    pushes: dict[str, np.ndarray] | None = None,
-    nthread: int = 1,
-    reference_poses: np.ndarray | None = None,
-) -> ConvergenceErrors:
-    """Simulate ``pushes`` (name -> ``[T, 2]``; by default ``reference_pushes()``) under both settings and
-    compare the final poses; ``reference_poses [P, 3]`` skips the reference simulation when known."""
-    pushes = reference_pushes() if pushes is None else pushes
-    paths = np.stack(list(pushes.values()))
-    if reference_poses is None:
-        reference_poses = simulate(paths, reference, nthread=nthread).final_pose
-    poses = simulate(paths, candidate, nthread=nthread).final_pose
-    return ConvergenceErrors(
-        names=list(pushes),
-        position=np.linalg.norm(poses[:, :2] - reference_poses[:, :2], axis=1),
-        angle=np.abs(poses[:, 2] - reference_poses[:, 2]),
-        reference=reference_poses,
-        candidate=poses,
     )
 
 
