@@ -21,8 +21,8 @@ per model). Its pose is reported as centre ``x, y`` and yaw, the yaw measured fr
 yaw unwrapped over the knots and the settling phase, so that a box turned by more than pi reports it.
 
 Batched simulation runs on ``mujoco.batch.Batch`` (default), ``mujoco.rollout`` or a thread pool of
-``MjData``; every backend gives bit-identical results for any thread count and batch composition (the
-servo targets are computed without BLAS for this, see ``_Schedule``).
+``MjData`` (``physics_backends.py``); every backend gives bit-identical results for any thread count and
+batch composition (the servo targets are computed without BLAS for this, see ``_Schedule``).
 
 Default settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
 cones, impratio 3, tolerance 1e-10, Euler integrator (fancy_gym's values), servo targets every step,
@@ -39,11 +39,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import mujoco
-import mujoco.rollout
 import numpy as np
-from mujoco.batch import Batch
 from scipy.interpolate import CubicSpline
 
+from vigor.tasks.box_pusher.physics_backends import RUNNERS
 from vigor.tasks.box_pusher.scene import (
     BOX_HALF_SIZE,
     BOX_START,
@@ -54,10 +53,8 @@ from vigor.tasks.box_pusher.scene import (
 
 #: Gap left between the rod and the box when a planned start inside the box is moved out of it, m.
 START_CLEARANCE = 0.001
-BACKENDS = ("batch", "rollout", "threads")
-
-# state samples per simulate call are gathered in segments of this many physics steps (bounded memory)
-_SEGMENT_STEPS = 250
+#: Names of the stepping backends of ``simulate`` (``physics_backends.py``).
+BACKENDS = tuple(RUNNERS)
 
 
 @dataclass(frozen=True)
@@ -339,87 +336,6 @@ class _Plan:
         return out
 
 
-def _run_batch(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """States ``[N, W, nq]`` (``qpos`` at ``schedule.sample_steps``) from a ``mujoco.batch.Batch``, stepped
-    in segments so that only ``N x _SEGMENT_STEPS`` controls and records exist at a time."""
-    n = len(plan)
-    batch = Batch(model, n, nthread=nthread)
-    batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
-    batch.bind("qpos")[:] = qpos0
-    samples = np.empty((n, len(schedule.sample_steps), model.nq))
-    samples[:, 0] = qpos0  # sample_steps[0] is 0
-    for first in range(0, schedule.num_steps, _SEGMENT_STEPS):
-        count = min(_SEGMENT_STEPS, schedule.num_steps - first)
-        record = batch.rollout(count, plan.controls(schedule, first, count), record=("qpos",))["qpos"]
-        _gather(samples, schedule.sample_steps, record, first)
-    return samples
-
-
-def _gather(samples: np.ndarray, steps: np.ndarray, record: np.ndarray, first: int) -> None:
-    """Copy the recorded states of the sample steps in ``first+1 ... first+len`` into ``samples``
-    (``record[:, j]`` is the state after physics step ``first + j``, i.e. at step count ``first + j + 1``)."""
-    wanted = np.flatnonzero((steps > first) & (steps <= first + record.shape[1]))
-    samples[:, wanted] = record[:, steps[wanted] - first - 1]
-
-
-def _run_rollout(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """As ``_run_batch`` with ``mujoco.rollout``: it records the whole horizon, so the paths go in chunks
-    (the solver's warm start is not part of the state it takes, so the horizon cannot be split). The
-    ``mjSTATE_FULLPHYSICS`` state is time, qpos, qvel (the scene has no actuator or plugin state)."""
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    nstate = mujoco.mj_stateSize(model, spec)
-    data = mujoco.MjData(model)
-    initial = np.empty((len(plan), nstate))
-    for i, q in enumerate(qpos0):
-        mujoco.mj_resetData(model, data)
-        data.qpos[:] = q
-        mujoco.mj_getState(model, data, initial[i], spec)
-    chunk = max(nthread, int(2**25 // (schedule.num_steps * (nstate + 4) * 8)))  # ~32 MiB of records
-    datas = [mujoco.MjData(model) for _ in range(nthread)]
-    samples = np.empty((len(plan), len(schedule.sample_steps), model.nq))
-    samples[:, 0] = qpos0
-    with mujoco.rollout.Rollout(nthread=nthread) as pool:
-        for start in range(0, len(plan), chunk):
-            part = slice(start, start + chunk)
-            control = plan[part].controls(schedule, 0, schedule.num_steps)
-            state, _ = pool.rollout(model, datas, initial[part], control)
-            _gather(samples[part], schedule.sample_steps, state[:, :, 1 : 1 + model.nq], 0)
-    return samples
-
-
-def _run_threads(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """As ``_run_batch`` with one ``MjData`` per path stepped from Python on a thread pool."""
-    steps = schedule.sample_steps
-    samples = np.empty((len(plan), len(steps), model.nq))
-
-    def run(i: int) -> None:
-        data = mujoco.MjData(model)
-        data.qpos[:] = qpos0[i]
-        samples[i, 0] = qpos0[i]
-        control = plan[i : i + 1].controls(schedule, 0, schedule.num_steps)[0]
-        done, hold = 0, schedule.control_period
-        for j, target in enumerate(steps[1:], start=1):
-            while done < target:  # step hold by hold, stopping at the sample steps
-                count = min(hold - done % hold, target - done)
-                data.ctrl[:] = control[done]
-                mujoco.mj_step(model, data, nstep=count)
-                done += count
-            samples[i, j] = data.qpos
-
-    with ThreadPoolExecutor(max_workers=nthread) as pool:
-        list(pool.map(run, range(len(plan))))
-    return samples
-
-
-_BACKENDS = {"batch": _run_batch, "rollout": _run_rollout, "threads": _run_threads}
-
-
 def _yaw(quaternions: np.ndarray) -> np.ndarray:
     """Yaw (rad, in ``(-pi, pi]``) of ``[..., 4]`` unit quaternions ``(w, x, y, z)``."""
     w, x, y, z = np.moveaxis(quaternions, -1, 0)
@@ -457,7 +373,7 @@ def simulate(
         raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
     if not np.isfinite(paths).all():
         raise ValueError("paths contain NaN or infinite values")
-    if backend not in _BACKENDS:
+    if backend not in RUNNERS:
         raise ValueError(f"unknown backend {backend!r}; choose from {list(BACKENDS)}")
     if nthread < 1:
         raise ValueError("nthread must be at least 1")
@@ -470,7 +386,7 @@ def simulate(
     if n == 0:
         samples = np.empty((0, len(schedule.sample_steps), scene.model.nq))
     else:
-        samples = _BACKENDS[backend](scene.model, qpos0, schedule, _Plan.of(paths, schedule), nthread)
+        samples = RUNNERS[backend](scene.model, qpos0, schedule, _Plan.of(paths, schedule), nthread)
 
     box, tilt = scene.box_pose(samples)
     # the free box's yaw comes from quaternions: unwrap it over the samples (>= 20 per second, while the
