@@ -26,16 +26,18 @@ batch composition (the servo targets are computed without BLAS for this, see ``_
 
 Default settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
 cones, impratio 3, tolerance 1e-10, Euler integrator (fancy_gym's values), servo targets every step,
-cubic interpolation, 2.5 s push + 0.5 s settling. They are the passing setting with the fewest physics
-steps per episode in the convergence study (``convergence.py``, run in full by
-``benchmarks/box_pusher_physics.py``), which compares candidate settings with a finer-step reference.
+cubic interpolation, 2.5 s push + 0.5 s settling. Of the settings whose final box poses match a
+finer-step reference within the tolerances of the convergence study (``convergence.py``, run in full by
+``benchmarks/box_pusher_physics.py``), they take the fewest physics steps per episode.
+
+The same plans executed by the Panda arm through inverse kinematics (``mode="panda"``) are in
+``panda_execution.py``.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -342,6 +344,23 @@ def _yaw(quaternions: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def _check_paths(paths: np.ndarray) -> np.ndarray:
+    """``paths`` as a contiguous float64 ``[N, T >= 2, 2]`` array; a ``ValueError`` if it is not one."""
+    paths = np.ascontiguousarray(paths, dtype=np.float64)
+    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
+        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
+    if not np.isfinite(paths).all():
+        raise ValueError("paths contain NaN or infinite values")
+    return paths
+
+
+def _at_knots(schedule: _Schedule, values: np.ndarray) -> np.ndarray:
+    """``values [N, W, D]`` at ``schedule.sample_steps`` interpolated to the knot times: ``[N, T, D]``."""
+    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
+    upper = np.minimum(lower + 1, values.shape[1] - 1)
+    return (1.0 - weight) * values[:, lower] + weight * values[:, upper]
+
+
 def simulate(
     paths: np.ndarray,
     settings: PushSettings | None = None,
@@ -358,21 +377,20 @@ def simulate(
         nthread: threads to simulate on (the episodes are spread over them).
         backend: ``"batch"`` (``mujoco.batch``), ``"rollout"`` (``mujoco.rollout``) or ``"threads"``.
         mode: ``"stage"`` (the compliant x-y stage) or ``"panda"`` (the arm through inverse kinematics,
-            :func:`simulate_panda`; ``backend`` is ignored there).
+            :func:`.panda_execution.simulate_panda`; ``backend`` is ignored there).
 
     Returns:
         The final box poses, executed rod paths and box poses at the knots (``PushResult``).
     """
     settings = settings or PushSettings()
     if mode == "panda":
+        # imported here, not at the top: panda_execution builds on this module (settings, schedule, result)
+        from vigor.tasks.box_pusher.panda_execution import simulate_panda
+
         return simulate_panda(paths, settings, nthread=nthread)
     if mode != "stage":
         raise ValueError(f"unknown Box Pusher mode {mode!r}; choose 'panda' or 'stage'")
-    paths = np.ascontiguousarray(paths, dtype=np.float64)
-    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
-        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
-    if not np.isfinite(paths).all():
-        raise ValueError("paths contain NaN or infinite values")
+    paths = _check_paths(paths)
     if backend not in RUNNERS:
         raise ValueError(f"unknown backend {backend!r}; choose from {list(BACKENDS)}")
     if nthread < 1:
@@ -393,13 +411,10 @@ def simulate(
     # box cannot turn by pi in 50 ms), measured from the start; the hinge of the planar box is continuous
     box[:, :, 2] = np.unwrap(box[:, :, 2], axis=1)
     box[:, :, 2] += BOX_START[2] - box[:, :1, 2]
-    rod = samples[:, :, scene.rod]
-    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
-    upper = np.minimum(lower + 1, samples.shape[1] - 1)
     return PushResult(
         final_pose=box[:, -1].copy(),
-        rod_path=(1.0 - weight) * rod[:, lower] + weight * rod[:, upper],
-        box_path=(1.0 - weight) * box[:, lower] + weight * box[:, upper],
+        rod_path=_at_knots(schedule, samples[:, :, scene.rod]),
+        box_path=_at_knots(schedule, box),
         start=start,
         start_adjusted=adjusted,
         final_tilt=tilt[:, -1].copy(),
@@ -409,184 +424,3 @@ def simulate(
 def with_options(settings: PushSettings, **options) -> PushSettings:
     """``settings`` with some ``PhysicsOptions`` fields replaced."""
     return replace(settings, options=replace(settings.options, **options))
-
-
-# ------------------------------------------------------------------------------------------ panda mode
-#: Damping (lambda^2, m^2) of the damped-least-squares inverse kinematics on the rod tip's 6-D Jacobian.
-PANDA_IK_DAMPING = 1e-4
-#: Gain of the pull towards the ready posture in the Jacobian's null space (the arm has 7 joints for the
-#: 6 constraints of position plus a fixed downward orientation).
-PANDA_NULLSPACE_GAIN = 0.05
-#: Physics steps between two inverse-kinematics solutions; the joint targets are interpolated linearly in
-#: between (the plan moves at most ~3 mm per 10 ms).
-PANDA_IK_PERIOD = 5
-
-
-@dataclass(frozen=True)
-class _PandaScene:
-    """The compiled ``panda`` model, its start state (box at rest, arm at the ready posture), the rod tip
-    site, the downward target orientation and the servos' damping-to-stiffness ratios."""
-
-    model: mujoco.MjModel
-    qpos0: np.ndarray
-    site: int
-    orientation: np.ndarray  # [4] target quaternion of the hand (z straight down)
-    lead: np.ndarray  # [7] kv / kp of the joint servos: the velocity feed-forward of ctrl
-
-    def box_pose(self, qpos: np.ndarray) -> np.ndarray:
-        return qpos[..., [7, 8, 10]] + [BOX_START[0], BOX_START[1], 0.0]
-
-
-@functools.lru_cache(maxsize=4)
-def _panda_scene(options: PhysicsOptions) -> _PandaScene:
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    if options.box_joints != "planar":
-        raise ValueError("the panda mode supports the planar box only")
-    model = build_model("panda", options)
-    data = mujoco.MjData(model)
-    data.qpos[:7] = PANDA_READY
-    data.ctrl[:] = PANDA_READY
-    mujoco.mj_forward(model, data)
-    site = model.site("rod_tip").id
-    # the hand's orientation at the ready posture with its approach axis made exactly vertical
-    x_axis = data.site_xmat[site].reshape(3, 3)[:, 0].copy()
-    x_axis[2] = 0.0
-    x_axis /= np.linalg.norm(x_axis)
-    z_axis = np.array([0.0, 0.0, -1.0])
-    rotation = np.stack((x_axis, np.cross(z_axis, x_axis), z_axis), axis=1)
-    orientation = np.empty(4)
-    mujoco.mju_mat2Quat(orientation, rotation.ravel())
-    mujoco.mj_step(model, data, nstep=_steps(0.5, options.timestep, "box settling"))
-    qpos0 = np.zeros(model.nq)
-    qpos0[:7] = PANDA_READY
-    qpos0[9] = data.qpos[9]  # the box's settled height
-    lead = -model.actuator_biasprm[:7, 2] / model.actuator_gainprm[:7, 0]
-    return _PandaScene(model, qpos0, site, orientation, lead)
-
-
-def _ik_step(
-    scene: _PandaScene, data: mujoco.MjData, q: np.ndarray, target: np.ndarray, buffers: tuple
-) -> np.ndarray:
-    """One damped-least-squares step of joints ``q [7]`` towards the rod tip at ``target [3]`` with the
-    downward orientation; returns the new joints (clipped to the joint ranges)."""
-    model, site = scene.model, scene.site
-    jacp, jacr, quat, error = buffers
-    data.qpos[:7] = q
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
-    mujoco.mj_jacSite(model, data, jacp, jacr, site)
-    mujoco.mju_mat2Quat(quat, data.site_xmat[site])
-    error[:3] = target - data.site_xpos[site]
-    mujoco.mju_subQuat(error[3:], scene.orientation, quat)
-    error[3:] = data.site_xmat[site].reshape(3, 3) @ error[3:]  # subQuat's rotation is in the site frame
-    jac = np.concatenate((jacp[:, :7], jacr[:, :7]))
-    gram = jac @ jac.T + PANDA_IK_DAMPING * np.eye(6)
-    step = jac.T @ np.linalg.solve(gram, error)
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    pull = PANDA_NULLSPACE_GAIN * (PANDA_READY - q)
-    step += pull - jac.T @ np.linalg.solve(gram, jac @ pull)
-    return np.clip(q + step, model.jnt_range[:7, 0], model.jnt_range[:7, 1])
-
-
-def panda_joint_targets(
-    scene: _PandaScene, tips: np.ndarray, start_iterations: int = 100, iterations: int = 2
-) -> np.ndarray:
-    """Joint targets ``[U, 7]`` that put the rod tip at ``tips [U, 3]`` with the hand pointing down:
-    ``start_iterations`` steps from the ready posture for the first point, then ``iterations`` steps per
-    point warm-started from the previous solution."""
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    data = mujoco.MjData(scene.model)
-    buffers = (np.zeros((3, scene.model.nv)), np.zeros((3, scene.model.nv)), np.zeros(4), np.zeros(6))
-    q = PANDA_READY.copy()
-    out = np.empty((len(tips), 7))
-    for u, tip in enumerate(tips):
-        for _ in range(start_iterations if u == 0 else iterations):
-            q = _ik_step(scene, data, q, tip, buffers)
-        out[u] = q
-    return out
-
-
-def simulate_panda(
-    paths: np.ndarray, settings: PushSettings | None = None, *, nthread: int = 1
-) -> PushResult:
-    """Execute planned rod paths with the Panda: the ``simulate`` of the ``panda`` mode.
-
-    The rod tip's targets are the same interpolated plan as the stage's servo targets, at height
-    ``ROD_CLEARANCE``, starting where ``resolve_start`` puts the rod. Inverse kinematics (damped least
-    squares on MuJoCo's site Jacobian of ``rod_tip``, position and a fixed downward orientation, a
-    null-space pull to the ready posture) turns them into joint targets every ``PANDA_IK_PERIOD`` physics
-    steps, interpolated linearly in between; each joint's position servo gets ``q* + (kv / kp) dq*/dt``,
-    which cancels its damping term's lag in free space. The arm starts at rest at the start point's
-    solution. Only ``settings.options`` with the planar box are supported.
-
-    Args:
-        paths: ``[N, T, 2]`` planned rod positions (m, world frame).
-
-    Returns:
-        A :class:`PushResult`; ``rod_path`` is the simulated tip position at the knots.
-    """
-    from vigor.tasks.box_pusher.scene import ROD_CLEARANCE
-
-    settings = settings or PushSettings()
-    paths = np.ascontiguousarray(paths, dtype=np.float64)
-    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
-        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
-    if not np.isfinite(paths).all():
-        raise ValueError("paths contain NaN or infinite values")
-    scene = _panda_scene(settings.options)
-    model = scene.model
-    n, num_knots = paths.shape[:2]
-    schedule = _schedule(num_knots, settings)
-    start, adjusted = resolve_start(paths[:, 0])
-    plan = _Plan.of(paths, schedule)
-    steps = schedule.num_steps
-    grid = np.arange(0, steps + PANDA_IK_PERIOD, PANDA_IK_PERIOD)
-    grid = np.minimum(grid, steps - 1)
-    dt = settings.options.timestep
-
-    def episode(i: int) -> tuple[np.ndarray, np.ndarray]:
-        controls = plan[i : i + 1].controls(schedule, 0, steps)[0]  # [steps, 4]
-        tips = np.concatenate((controls[grid, :2], np.full((len(grid), 1), ROD_CLEARANCE)), axis=1)
-        tips[0, :2] = start[i]
-        joints = panda_joint_targets(scene, tips)
-        position = np.stack([np.interp(np.arange(steps), grid, joints[:, j]) for j in range(7)], axis=1)
-        velocity = np.gradient(position, dt, axis=0)
-        ctrl = position + scene.lead * velocity
-        data = mujoco.MjData(model)
-        data.qpos[:] = scene.qpos0
-        data.qpos[:7] = joints[0]
-        samples = np.empty((len(schedule.sample_steps), model.nq))
-        tip_samples = np.empty((len(schedule.sample_steps), 3))
-        samples[0] = data.qpos
-        mujoco.mj_forward(model, data)
-        tip_samples[0] = data.site_xpos[scene.site]
-        done = 0
-        for j, target in enumerate(schedule.sample_steps[1:], start=1):
-            while done < target:
-                data.ctrl[:] = ctrl[done]
-                mujoco.mj_step(model, data)
-                done += 1
-            samples[j] = data.qpos
-            mujoco.mj_kinematics(model, data)
-            tip_samples[j] = data.site_xpos[scene.site]
-        return samples, tip_samples
-
-    with ThreadPoolExecutor(max_workers=nthread) as pool:
-        results = list(pool.map(episode, range(n)))
-    samples = np.stack([r[0] for r in results]) if n else np.empty((0, len(schedule.sample_steps), model.nq))
-    tips = np.stack([r[1] for r in results]) if n else np.empty((0, len(schedule.sample_steps), 3))
-    box = scene.box_pose(samples)
-    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
-    upper = np.minimum(lower + 1, samples.shape[1] - 1)
-    rod = tips[..., :2]
-    return PushResult(
-        final_pose=box[:, -1].copy(),
-        rod_path=(1.0 - weight) * rod[:, lower] + weight * rod[:, upper],
-        box_path=(1.0 - weight) * box[:, lower] + weight * box[:, upper],
-        start=start,
-        start_adjusted=adjusted,
-        final_tilt=np.zeros(n),
-    )
