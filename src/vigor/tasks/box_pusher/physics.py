@@ -21,52 +21,30 @@ per model). Its pose is reported as centre ``x, y`` and yaw, the yaw measured fr
 yaw unwrapped over the knots and the settling phase, so that a box turned by more than pi reports it.
 
 Batched simulation runs on ``mujoco.batch.Batch`` (default), ``mujoco.rollout`` or a thread pool of
-``MjData``; every backend gives bit-identical results for any thread count and batch composition (the
-servo targets are computed without BLAS for this, see ``_Schedule``).
+``MjData`` (``physics_backends.py``); every backend gives bit-identical results for any thread count and
+batch composition (the servo targets are computed without BLAS for this, see ``_Schedule``).
 
-Chosen settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
+Default settings (``PushSettings()``, ``scene.PhysicsOptions()``): a 2 ms step, Newton solver, elliptic
 cones, impratio 3, tolerance 1e-10, Euler integrator (fancy_gym's values), servo targets every step,
-cubic interpolation, 2.5 s push + 0.5 s settling. ``benchmarks/box_pusher_physics.py`` compares candidates
-with a 0.5 ms reference (``REFERENCE_SETTINGS``) on 73 pushes, the 9 of ``reference_pushes`` and 64 of
-``random_pushes``; a setting passes when every final box pose is within 2 mm and 0.02 rad. Measured on
-the reference machine (2 shared vCPUs; throughput best of 3 x 64 episodes, the host fully loaded by
-other jobs, so 2 threads did not help: the process got 2/3 of a core in all):
+cubic interpolation, 2.5 s push + 0.5 s settling. Of the settings whose final box poses match a
+finer-step reference within the tolerances of the convergence study (``convergence.py``, run in full by
+``benchmarks/box_pusher_physics.py``), they take the fewest physics steps per episode.
 
-=====================================  ==============  ==============  ======  ====  ====  ====
-setting                                named mm / rad  random mm/rad   fails   ep/s  ep/s  pass
-                                                                               1 th  2 th
-=====================================  ==============  ==============  ======  ====  ====  ====
-0.25 ms (the reference's own noise)    0.57 / 0.0088   1.65 / 0.0139   0
-1 ms newton euler                      0.66 / 0.0073   2.01 / 0.0106   1       30    28    no
-2 ms newton euler (chosen)             1.10 / 0.0096   1.36 / 0.0179   0       54    52    yes
-2 ms cg euler                          1.10 / 0.0096   1.48 / 0.0179   0       47    45    yes
-2 ms newton implicitfast               1.09 / 0.0062   3.62 / 0.0154   2       53    47    no
-2 ms newton implicitfast, ctrl 10 ms   2.02 / 0.0123   3.44 / 0.0155   3       53    50    no
-4 ms newton euler                      1.70 / 0.0140   4.13 / 0.0191   5       111   96    no
-4 ms newton implicitfast, ctrl 20 ms   4.23 / 0.0195   4.45 / 0.0208   7       103   107   no
-2 ms newton implicitfast pyramidal     98 / 0.33       199 / 0.39      70      75    77    no
-10 ms newton implicitfast              7.70 / 0.0452   10.5 / 0.0634   37      237   222   no
-=====================================  ==============  ==============  ======  ====  ====  ====
-
-The tails are at the level of the reference's own noise: off-centre pushes are sensitive (a 1 um change
-of the plan moved a final pose by up to 0.1 mm at 2 ms and up to 2 mm at 0.5 ms), so 1 ms failing one
-random push by 0.01 mm while 2 ms passes is chance, not accuracy. The 9 named pushes alone would also
-pass 4 ms; the random pushes are what rule it out.
+The same plans executed by the Panda arm through inverse kinematics (``mode="panda"``) are in
+``panda_execution.py``.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import mujoco
-import mujoco.rollout
 import numpy as np
-from mujoco.batch import Batch
 from scipy.interpolate import CubicSpline
 
+from vigor.tasks.box_pusher.physics_backends import RUNNERS
 from vigor.tasks.box_pusher.scene import (
     BOX_HALF_SIZE,
     BOX_START,
@@ -77,10 +55,8 @@ from vigor.tasks.box_pusher.scene import (
 
 #: Gap left between the rod and the box when a planned start inside the box is moved out of it, m.
 START_CLEARANCE = 0.001
-BACKENDS = ("batch", "rollout", "threads")
-
-# state samples per simulate call are gathered in segments of this many physics steps (bounded memory)
-_SEGMENT_STEPS = 250
+#: Names of the stepping backends of ``simulate`` (``physics_backends.py``).
+BACKENDS = tuple(RUNNERS)
 
 
 @dataclass(frozen=True)
@@ -362,91 +338,27 @@ class _Plan:
         return out
 
 
-def _run_batch(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """States ``[N, W, nq]`` (``qpos`` at ``schedule.sample_steps``) from a ``mujoco.batch.Batch``, stepped
-    in segments so that only ``N x _SEGMENT_STEPS`` controls and records exist at a time."""
-    n = len(plan)
-    batch = Batch(model, n, nthread=nthread)
-    batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
-    batch.bind("qpos")[:] = qpos0
-    samples = np.empty((n, len(schedule.sample_steps), model.nq))
-    samples[:, 0] = qpos0  # sample_steps[0] is 0
-    for first in range(0, schedule.num_steps, _SEGMENT_STEPS):
-        count = min(_SEGMENT_STEPS, schedule.num_steps - first)
-        record = batch.rollout(count, plan.controls(schedule, first, count), record=("qpos",))["qpos"]
-        _gather(samples, schedule.sample_steps, record, first)
-    return samples
-
-
-def _gather(samples: np.ndarray, steps: np.ndarray, record: np.ndarray, first: int) -> None:
-    """Copy the recorded states of the sample steps in ``first+1 ... first+len`` into ``samples``
-    (``record[:, j]`` is the state after physics step ``first + j``, i.e. at step count ``first + j + 1``)."""
-    wanted = np.flatnonzero((steps > first) & (steps <= first + record.shape[1]))
-    samples[:, wanted] = record[:, steps[wanted] - first - 1]
-
-
-def _run_rollout(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """As ``_run_batch`` with ``mujoco.rollout``: it records the whole horizon, so the paths go in chunks
-    (the solver's warm start is not part of the state it takes, so the horizon cannot be split). The
-    ``mjSTATE_FULLPHYSICS`` state is time, qpos, qvel (the scene has no actuator or plugin state)."""
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    nstate = mujoco.mj_stateSize(model, spec)
-    data = mujoco.MjData(model)
-    initial = np.empty((len(plan), nstate))
-    for i, q in enumerate(qpos0):
-        mujoco.mj_resetData(model, data)
-        data.qpos[:] = q
-        mujoco.mj_getState(model, data, initial[i], spec)
-    chunk = max(nthread, int(2**25 // (schedule.num_steps * (nstate + 4) * 8)))  # ~32 MiB of records
-    datas = [mujoco.MjData(model) for _ in range(nthread)]
-    samples = np.empty((len(plan), len(schedule.sample_steps), model.nq))
-    samples[:, 0] = qpos0
-    with mujoco.rollout.Rollout(nthread=nthread) as pool:
-        for start in range(0, len(plan), chunk):
-            part = slice(start, start + chunk)
-            control = plan[part].controls(schedule, 0, schedule.num_steps)
-            state, _ = pool.rollout(model, datas, initial[part], control)
-            _gather(samples[part], schedule.sample_steps, state[:, :, 1 : 1 + model.nq], 0)
-    return samples
-
-
-def _run_threads(
-    model: mujoco.MjModel, qpos0: np.ndarray, schedule: _Schedule, plan: _Plan, nthread: int
-) -> np.ndarray:
-    """As ``_run_batch`` with one ``MjData`` per path stepped from Python on a thread pool."""
-    steps = schedule.sample_steps
-    samples = np.empty((len(plan), len(steps), model.nq))
-
-    def run(i: int) -> None:
-        data = mujoco.MjData(model)
-        data.qpos[:] = qpos0[i]
-        samples[i, 0] = qpos0[i]
-        control = plan[i : i + 1].controls(schedule, 0, schedule.num_steps)[0]
-        done, hold = 0, schedule.control_period
-        for j, target in enumerate(steps[1:], start=1):
-            while done < target:  # step hold by hold, stopping at the sample steps
-                count = min(hold - done % hold, target - done)
-                data.ctrl[:] = control[done]
-                mujoco.mj_step(model, data, nstep=count)
-                done += count
-            samples[i, j] = data.qpos
-
-    with ThreadPoolExecutor(max_workers=nthread) as pool:
-        list(pool.map(run, range(len(plan))))
-    return samples
-
-
-_BACKENDS = {"batch": _run_batch, "rollout": _run_rollout, "threads": _run_threads}
-
-
 def _yaw(quaternions: np.ndarray) -> np.ndarray:
     """Yaw (rad, in ``(-pi, pi]``) of ``[..., 4]`` unit quaternions ``(w, x, y, z)``."""
     w, x, y, z = np.moveaxis(quaternions, -1, 0)
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _check_paths(paths: np.ndarray) -> np.ndarray:
+    """``paths`` as a contiguous float64 ``[N, T >= 2, 2]`` array; a ``ValueError`` if it is not one."""
+    paths = np.ascontiguousarray(paths, dtype=np.float64)
+    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
+        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
+    if not np.isfinite(paths).all():
+        raise ValueError("paths contain NaN or infinite values")
+    return paths
+
+
+def _at_knots(schedule: _Schedule, values: np.ndarray) -> np.ndarray:
+    """``values [N, W, D]`` at ``schedule.sample_steps`` interpolated to the knot times: ``[N, T, D]``."""
+    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
+    upper = np.minimum(lower + 1, values.shape[1] - 1)
+    return (1.0 - weight) * values[:, lower] + weight * values[:, upper]
 
 
 def simulate(
@@ -465,22 +377,21 @@ def simulate(
         nthread: threads to simulate on (the episodes are spread over them).
         backend: ``"batch"`` (``mujoco.batch``), ``"rollout"`` (``mujoco.rollout``) or ``"threads"``.
         mode: ``"stage"`` (the compliant x-y stage) or ``"panda"`` (the arm through inverse kinematics,
-            :func:`simulate_panda`; ``backend`` is ignored there).
+            :func:`.panda_execution.simulate_panda`; ``backend`` is ignored there).
 
     Returns:
         The final box poses, executed rod paths and box poses at the knots (``PushResult``).
     """
     settings = settings or PushSettings()
     if mode == "panda":
+        # imported here, not at the top: panda_execution builds on this module (settings, schedule, result)
+        from vigor.tasks.box_pusher.panda_execution import simulate_panda
+
         return simulate_panda(paths, settings, nthread=nthread)
     if mode != "stage":
         raise ValueError(f"unknown Box Pusher mode {mode!r}; choose 'panda' or 'stage'")
-    paths = np.ascontiguousarray(paths, dtype=np.float64)
-    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
-        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
-    if not np.isfinite(paths).all():
-        raise ValueError("paths contain NaN or infinite values")
-    if backend not in _BACKENDS:
+    paths = _check_paths(paths)
+    if backend not in RUNNERS:
         raise ValueError(f"unknown backend {backend!r}; choose from {list(BACKENDS)}")
     if nthread < 1:
         raise ValueError("nthread must be at least 1")
@@ -493,319 +404,23 @@ def simulate(
     if n == 0:
         samples = np.empty((0, len(schedule.sample_steps), scene.model.nq))
     else:
-        samples = _BACKENDS[backend](scene.model, qpos0, schedule, _Plan.of(paths, schedule), nthread)
+        samples = RUNNERS[backend](scene.model, qpos0, schedule, _Plan.of(paths, schedule), nthread)
 
     box, tilt = scene.box_pose(samples)
     # the free box's yaw comes from quaternions: unwrap it over the samples (>= 20 per second, while the
     # box cannot turn by pi in 50 ms), measured from the start; the hinge of the planar box is continuous
     box[:, :, 2] = np.unwrap(box[:, :, 2], axis=1)
     box[:, :, 2] += BOX_START[2] - box[:, :1, 2]
-    rod = samples[:, :, scene.rod]
-    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
-    upper = np.minimum(lower + 1, samples.shape[1] - 1)
     return PushResult(
         final_pose=box[:, -1].copy(),
-        rod_path=(1.0 - weight) * rod[:, lower] + weight * rod[:, upper],
-        box_path=(1.0 - weight) * box[:, lower] + weight * box[:, upper],
+        rod_path=_at_knots(schedule, samples[:, :, scene.rod]),
+        box_path=_at_knots(schedule, box),
         start=start,
         start_adjusted=adjusted,
         final_tilt=tilt[:, -1].copy(),
     )
 
 
-# ------------------------------------------------------------------------------------ convergence check
-#: The reference of the convergence check: a 0.5 ms step with MuJoCo's default (Euler) integrator, the
-#: solver and cone of fancy_gym (Newton, elliptic, tolerance 1e-10), controls every step.
-REFERENCE_SETTINGS = PushSettings(options=PhysicsOptions(timestep=0.0005, integrator="euler"))
-POSITION_TOLERANCE = 0.002  # m
-ANGLE_TOLERANCE = 0.02  # rad
-
-
-def _minimum_jerk(start: np.ndarray, end: np.ndarray, num_knots: int) -> np.ndarray:
-    """``[T, 2]`` straight path from ``start`` to ``end`` with a minimum-jerk (smooth, rest-to-rest)
-    timing, the shape of a calm hand-guided push."""
-    s = np.linspace(0.0, 1.0, num_knots)[:, None]
-    return start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (np.asarray(end) - start)
-
-
-def reference_pushes(num_knots: int = 50) -> dict[str, np.ndarray]:
-    """The convergence check's planned paths ``[T, 2]`` by name; each starts 4 cm clear of the box.
-
-    * ``straight``: along +x through the box centre, 30 cm (translation only);
-    * ``left`` / ``right``: the same 3 cm to the left (+y) / right (-y) of the centre: the box turns
-      clockwise / anticlockwise while it is pushed;
-    * ``long``: along +y from the box's -y side through its centre, 45 cm, faster (peak 0.34 m/s);
-    * ``curve``: a quadratic Bezier curve that starts along +x and bends to the left;
-    * ``towards``: along -x from the far side towards the robot, 2 cm to the left, 25 cm;
-    * ``corner``: along +x 4 cm to the left, 30 cm: the rod slides off the box's corner;
-    * ``nudge``: along +x through the centre, 8 cm: the box moves about 3 cm, then static friction holds it;
-    * ``inside``: starts 3 cm inside the box's -x face, 1 cm to the left, then 20 cm along +x: the rod
-      starts moved out of the box (``resolve_start``) and the servo shoves the box away at once.
-    """
-    x0, y0 = BOX_START[:2]
-    clear = BOX_HALF_SIZE[0] + ROD_RADIUS + 0.04
-    behind, beyond, side = x0 - clear, x0 + clear, y0 - BOX_HALF_SIZE[1] - ROD_RADIUS - 0.04
-
-    def along_x(start: float, length: float, offset: float) -> np.ndarray:
-        return _minimum_jerk(np.array([start, y0 + offset]), [start + length, y0 + offset], num_knots)
-
-    pushes = {
-        "straight": along_x(behind, 0.30, 0.0),
-        "left": along_x(behind, 0.30, 0.03),
-        "right": along_x(behind, 0.30, -0.03),
-        "long": _minimum_jerk(np.array([x0, side]), [x0, y0 + 0.35], num_knots),
-    }
-    s = _minimum_jerk(np.zeros(1), np.ones(1), num_knots)
-    control = np.array([[behind, y0], [x0 + 0.15, y0], [x0 + 0.22, y0 + 0.15]])
-    pushes["curve"] = (1 - s) ** 2 * control[0] + 2 * s * (1 - s) * control[1] + s**2 * control[2]
-    pushes["towards"] = along_x(beyond, -0.25, 0.02)
-    pushes["corner"] = along_x(behind, 0.30, 0.04)
-    pushes["nudge"] = along_x(behind, 0.08, 0.0)
-    pushes["inside"] = along_x(x0 - BOX_HALF_SIZE[0] + 0.03, 0.20, 0.01)
-    return pushes
-
-
-@dataclass
-class ConvergenceErrors:
-    """Final-pose errors of candidate settings against the reference, per reference push.
-
-    Attributes:
-        names: the pushes; position: ``[P]`` box-centre distance (m); angle: ``[P]`` |yaw difference|
-            (rad); reference, candidate: ``[P, 3]`` final poses.
-    """
-
-    names: list[str]
-    position: np.ndarray
-    angle: np.ndarray
-    reference: np.ndarray
-    candidate: np.ndarray
-
-    @property
-    def within_tolerance(self) -> bool:
-        return bool((self.position <= POSITION_TOLERANCE).all() and (self.angle <= ANGLE_TOLERANCE).all())
-
-
-def random_pushes(count: int, seed: int = 0, num_knots: int = 50) -> dict[str, np.ndarray]:
-    """``count`` seeded random straight pushes ``[T, 2]`` (names ``random-00``, ...), the validation set
-    of the convergence check: a direction uniform on the circle, a lateral offset of the push line from
-    the box centre uniform in +-4.5 cm (up to the corner), a start 2-5 cm behind a 6 cm circle around the
-    centre (near the corners inside the box, then moved out by ``resolve_start``), 10-35 cm long."""
-    rng = np.random.default_rng(seed)
-    pushes = {}
-    for i in range(count):
-        angle = rng.uniform(0.0, 2.0 * np.pi)
-        direction = np.array([math.cos(angle), math.sin(angle)])
-        normal = np.array([-direction[1], direction[0]])
-        offset, gap, length = rng.uniform(-0.045, 0.045), rng.uniform(0.02, 0.05), rng.uniform(0.10, 0.35)
-        start = BOX_START[:2] - (0.06 + gap) * direction + offset * normal
-        pushes[f"random-{i:02d}"] = _minimum_jerk(start, start + length * direction, num_knots)
-    return pushes
-
-
-def convergence_errors(
-    candidate: PushSettings,
-    reference: PushSettings = REFERENCE_SETTINGS,
-    pushes: dict[str, np.ndarray] | None = None,
-    nthread: int = 1,
-    reference_poses: np.ndarray | None = None,
-) -> ConvergenceErrors:
-    """Simulate ``pushes`` (name -> ``[T, 2]``; by default ``reference_pushes()``) under both settings and
-    compare the final poses; ``reference_poses [P, 3]`` skips the reference simulation when known."""
-    pushes = reference_pushes() if pushes is None else pushes
-    paths = np.stack(list(pushes.values()))
-    if reference_poses is None:
-        reference_poses = simulate(paths, reference, nthread=nthread).final_pose
-    poses = simulate(paths, candidate, nthread=nthread).final_pose
-    return ConvergenceErrors(
-        names=list(pushes),
-        position=np.linalg.norm(poses[:, :2] - reference_poses[:, :2], axis=1),
-        angle=np.abs(poses[:, 2] - reference_poses[:, 2]),
-        reference=reference_poses,
-        candidate=poses,
-    )
-
-
 def with_options(settings: PushSettings, **options) -> PushSettings:
     """``settings`` with some ``PhysicsOptions`` fields replaced."""
     return replace(settings, options=replace(settings.options, **options))
-
-
-# ------------------------------------------------------------------------------------------ panda mode
-#: Damping (lambda^2, m^2) of the damped-least-squares inverse kinematics on the rod tip's 6-D Jacobian.
-PANDA_IK_DAMPING = 1e-4
-#: Gain of the pull towards the ready posture in the Jacobian's null space (the arm has 7 joints for the
-#: 6 constraints of position plus a fixed downward orientation).
-PANDA_NULLSPACE_GAIN = 0.05
-#: Physics steps between two inverse-kinematics solutions; the joint targets are interpolated linearly in
-#: between (the plan moves at most ~3 mm per 10 ms).
-PANDA_IK_PERIOD = 5
-
-
-@dataclass(frozen=True)
-class _PandaScene:
-    """The compiled ``panda`` model, its start state (box at rest, arm at the ready posture), the rod tip
-    site, the downward target orientation and the servos' damping-to-stiffness ratios."""
-
-    model: mujoco.MjModel
-    qpos0: np.ndarray
-    site: int
-    orientation: np.ndarray  # [4] target quaternion of the hand (z straight down)
-    lead: np.ndarray  # [7] kv / kp of the joint servos: the velocity feed-forward of ctrl
-
-    def box_pose(self, qpos: np.ndarray) -> np.ndarray:
-        return qpos[..., [7, 8, 10]] + [BOX_START[0], BOX_START[1], 0.0]
-
-
-@functools.lru_cache(maxsize=4)
-def _panda_scene(options: PhysicsOptions) -> _PandaScene:
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    if options.box_joints != "planar":
-        raise ValueError("the panda mode supports the planar box only")
-    model = build_model("panda", options)
-    data = mujoco.MjData(model)
-    data.qpos[:7] = PANDA_READY
-    data.ctrl[:] = PANDA_READY
-    mujoco.mj_forward(model, data)
-    site = model.site("rod_tip").id
-    # the hand's orientation at the ready posture with its approach axis made exactly vertical
-    x_axis = data.site_xmat[site].reshape(3, 3)[:, 0].copy()
-    x_axis[2] = 0.0
-    x_axis /= np.linalg.norm(x_axis)
-    z_axis = np.array([0.0, 0.0, -1.0])
-    rotation = np.stack((x_axis, np.cross(z_axis, x_axis), z_axis), axis=1)
-    orientation = np.empty(4)
-    mujoco.mju_mat2Quat(orientation, rotation.ravel())
-    mujoco.mj_step(model, data, nstep=_steps(0.5, options.timestep, "box settling"))
-    qpos0 = np.zeros(model.nq)
-    qpos0[:7] = PANDA_READY
-    qpos0[9] = data.qpos[9]  # the box's settled height
-    lead = -model.actuator_biasprm[:7, 2] / model.actuator_gainprm[:7, 0]
-    return _PandaScene(model, qpos0, site, orientation, lead)
-
-
-def _ik_step(
-    scene: _PandaScene, data: mujoco.MjData, q: np.ndarray, target: np.ndarray, buffers: tuple
-) -> np.ndarray:
-    """One damped-least-squares step of joints ``q [7]`` towards the rod tip at ``target [3]`` with the
-    downward orientation; returns the new joints (clipped to the joint ranges)."""
-    model, site = scene.model, scene.site
-    jacp, jacr, quat, error = buffers
-    data.qpos[:7] = q
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
-    mujoco.mj_jacSite(model, data, jacp, jacr, site)
-    mujoco.mju_mat2Quat(quat, data.site_xmat[site])
-    error[:3] = target - data.site_xpos[site]
-    mujoco.mju_subQuat(error[3:], scene.orientation, quat)
-    error[3:] = data.site_xmat[site].reshape(3, 3) @ error[3:]  # subQuat's rotation is in the site frame
-    jac = np.concatenate((jacp[:, :7], jacr[:, :7]))
-    gram = jac @ jac.T + PANDA_IK_DAMPING * np.eye(6)
-    step = jac.T @ np.linalg.solve(gram, error)
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    pull = PANDA_NULLSPACE_GAIN * (PANDA_READY - q)
-    step += pull - jac.T @ np.linalg.solve(gram, jac @ pull)
-    return np.clip(q + step, model.jnt_range[:7, 0], model.jnt_range[:7, 1])
-
-
-def panda_joint_targets(
-    scene: _PandaScene, tips: np.ndarray, start_iterations: int = 100, iterations: int = 2
-) -> np.ndarray:
-    """Joint targets ``[U, 7]`` that put the rod tip at ``tips [U, 3]`` with the hand pointing down:
-    ``start_iterations`` steps from the ready posture for the first point, then ``iterations`` steps per
-    point warm-started from the previous solution."""
-    from vigor.tasks.box_pusher.scene import PANDA_READY
-
-    data = mujoco.MjData(scene.model)
-    buffers = (np.zeros((3, scene.model.nv)), np.zeros((3, scene.model.nv)), np.zeros(4), np.zeros(6))
-    q = PANDA_READY.copy()
-    out = np.empty((len(tips), 7))
-    for u, tip in enumerate(tips):
-        for _ in range(start_iterations if u == 0 else iterations):
-            q = _ik_step(scene, data, q, tip, buffers)
-        out[u] = q
-    return out
-
-
-def simulate_panda(
-    paths: np.ndarray, settings: PushSettings | None = None, *, nthread: int = 1
-) -> PushResult:
-    """Execute planned rod paths with the Panda: the ``simulate`` of the ``panda`` mode.
-
-    The rod tip's targets are the same interpolated plan as the stage's servo targets, at height
-    ``ROD_CLEARANCE``, starting where ``resolve_start`` puts the rod. Inverse kinematics (damped least
-    squares on MuJoCo's site Jacobian of ``rod_tip``, position and a fixed downward orientation, a
-    null-space pull to the ready posture) turns them into joint targets every ``PANDA_IK_PERIOD`` physics
-    steps, interpolated linearly in between; each joint's position servo gets ``q* + (kv / kp) dq*/dt``,
-    which cancels its damping term's lag in free space. The arm starts at rest at the start point's
-    solution. Only ``settings.options`` with the planar box are supported.
-
-    Args:
-        paths: ``[N, T, 2]`` planned rod positions (m, world frame).
-
-    Returns:
-        A :class:`PushResult`; ``rod_path`` is the simulated tip position at the knots.
-    """
-    from vigor.tasks.box_pusher.scene import ROD_CLEARANCE
-
-    settings = settings or PushSettings()
-    paths = np.ascontiguousarray(paths, dtype=np.float64)
-    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[1] < 2:
-        raise ValueError(f"paths must have shape [N, T >= 2, 2], got {list(paths.shape)}")
-    if not np.isfinite(paths).all():
-        raise ValueError("paths contain NaN or infinite values")
-    scene = _panda_scene(settings.options)
-    model = scene.model
-    n, num_knots = paths.shape[:2]
-    schedule = _schedule(num_knots, settings)
-    start, adjusted = resolve_start(paths[:, 0])
-    plan = _Plan.of(paths, schedule)
-    steps = schedule.num_steps
-    grid = np.arange(0, steps + PANDA_IK_PERIOD, PANDA_IK_PERIOD)
-    grid = np.minimum(grid, steps - 1)
-    dt = settings.options.timestep
-
-    def episode(i: int) -> tuple[np.ndarray, np.ndarray]:
-        controls = plan[i : i + 1].controls(schedule, 0, steps)[0]  # [steps, 4]
-        tips = np.concatenate((controls[grid, :2], np.full((len(grid), 1), ROD_CLEARANCE)), axis=1)
-        tips[0, :2] = start[i]
-        joints = panda_joint_targets(scene, tips)
-        position = np.stack([np.interp(np.arange(steps), grid, joints[:, j]) for j in range(7)], axis=1)
-        velocity = np.gradient(position, dt, axis=0)
-        ctrl = position + scene.lead * velocity
-        data = mujoco.MjData(model)
-        data.qpos[:] = scene.qpos0
-        data.qpos[:7] = joints[0]
-        samples = np.empty((len(schedule.sample_steps), model.nq))
-        tip_samples = np.empty((len(schedule.sample_steps), 3))
-        samples[0] = data.qpos
-        mujoco.mj_forward(model, data)
-        tip_samples[0] = data.site_xpos[scene.site]
-        done = 0
-        for j, target in enumerate(schedule.sample_steps[1:], start=1):
-            while done < target:
-                data.ctrl[:] = ctrl[done]
-                mujoco.mj_step(model, data)
-                done += 1
-            samples[j] = data.qpos
-            mujoco.mj_kinematics(model, data)
-            tip_samples[j] = data.site_xpos[scene.site]
-        return samples, tip_samples
-
-    with ThreadPoolExecutor(max_workers=nthread) as pool:
-        results = list(pool.map(episode, range(n)))
-    samples = np.stack([r[0] for r in results]) if n else np.empty((0, len(schedule.sample_steps), model.nq))
-    tips = np.stack([r[1] for r in results]) if n else np.empty((0, len(schedule.sample_steps), 3))
-    box = scene.box_pose(samples)
-    lower, weight = schedule.knot_lower, schedule.knot_weight[None, :, None]
-    upper = np.minimum(lower + 1, samples.shape[1] - 1)
-    rod = tips[..., :2]
-    return PushResult(
-        final_pose=box[:, -1].copy(),
-        rod_path=(1.0 - weight) * rod[:, lower] + weight * rod[:, upper],
-        box_path=(1.0 - weight) * box[:, lower] + weight * box[:, upper],
-        start=start,
-        start_adjusted=adjusted,
-        final_tilt=np.zeros(n),
-    )
