@@ -19,6 +19,7 @@ against its own 0.5 ms reference, and the three simulation backends at the chose
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
 from dataclasses import dataclass, replace
@@ -35,6 +36,7 @@ from vigor.tasks.box_pusher.convergence import (  # noqa: E402
     random_pushes,
     reference_pushes,
 )
+from vigor.tasks.box_pusher.panda_execution import simulate_panda  # noqa: E402
 from vigor.tasks.box_pusher.physics import BACKENDS, PushSettings, simulate, with_options  # noqa: E402
 
 
@@ -95,11 +97,12 @@ def throughput(
 ) -> float:
     """Episodes per second, best of ``repeats``."""
     # compile and cache outside the timing
-    simulate(paths[:2], settings, nthread=nthread, backend=backend, mode=mode)
+    execute = simulate_panda if mode == "panda" else functools.partial(simulate, backend=backend)
+    execute(paths[:2], settings, nthread=nthread)
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()
-        simulate(paths, settings, nthread=nthread, backend=backend, mode=mode)
+        execute(paths, settings, nthread=nthread)
         best = min(best, time.perf_counter() - start)
     return len(paths) / best
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import os
 
-# One intra-op thread per process unless the user says otherwise: on 2-core machines more threads made
-# small workloads up to 40x slower. Set before torch is imported so OpenMP picks it up.
+# One intra-op thread per process unless the user says otherwise: the workloads are many small tensor
+# operations, which extra threads slow down (docs/decisions.md). Set before torch is imported so OpenMP
+# picks it up.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import functools  # noqa: E402

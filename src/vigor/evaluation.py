@@ -1,4 +1,4 @@
-"""Evaluation of mixture policies and of expert demonstrations, per DESIGN.md's conventions.
+"""Evaluation of mixture policies and of expert demonstrations.
 
 Per component, draw the task's number of evaluation samples, roll them out and average each metric; the
 "best component" is chosen per metric and per context (the largest value for the task's
@@ -101,7 +101,8 @@ def distinct_solutions(success: np.ndarray, paths: np.ndarray, threshold: float)
 
 
 def split_summary(task: Task, evaluation: PolicyEvaluation) -> dict[str, object]:
-    """The ``summary.json`` entry of one split (see DESIGN.md)."""
+    """The ``summary.json`` entry of one split: every metric of the best component (per metric and
+    context, averaged over contexts), the sorted per-component success rates and the versatility."""
     metrics = evaluation.component_metrics
     summary: dict[str, object] = {
         name: float(best_component(values, name in task.higher_is_better).mean())

@@ -6,8 +6,8 @@ basis evaluated on the phase ``z = linspace(0, 1, T)`` and ``W[B, dof]`` the wei
 original code, and is multiplied by ``weight_scale`` before use.
 
 Written by hand rather than taken from a ProMP library: the whole rollout is one matrix product against a
-precomputed basis, which is what batching over 30,000 samples per iteration needs (see
-``../shared/reference/dependency-survey.md``: 20-60x faster than the libraries' batched paths).
+precomputed basis, which is what batching over 30,000 samples per iteration needs (the ProMP libraries'
+batched paths are far slower; docs/decisions.md).
 """
 
 from __future__ import annotations

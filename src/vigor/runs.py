@@ -1,4 +1,4 @@
-"""The run directory contract of DESIGN.md: ``config.yaml``, ``metrics.csv``, ``timings.csv``,
+"""The run directory: ``config.yaml``, ``metrics.csv``, ``timings.csv``,
 ``summary.json``, ``checkpoints/`` and ``plots/``.
 
 ``metrics.csv`` holds only reproducible values plus ``wall_time_s``; the per-phase timings of every

@@ -175,8 +175,8 @@ class TrajectoryBCTrainer:
         step, weight, patience = self.net.loss_and_grad, self.bc.entropy_weight, self.bc.patience
         update = self.optimizer.step
         ran = 0
-        # Adam's moments of near-zero gradients become subnormal floats late in training, which made the
-        # steps up to 3x slower
+        # Adam's moments of near-zero gradients become subnormal floats late in training, which the CPU
+        # handles in slow microcode
         with flush_denormals(), torch.no_grad():
             for i, (x, y) in enumerate(batches, start=1):
                 step(x, y, weight)

@@ -13,7 +13,7 @@ reward ``f`` evaluated on fresh samples of that component:
    for all components at once by bisection on ``log(eta + 1)`` (:func:`more_step`).
 
 The "+ 1" (``eta_offset`` 1) is the unit KL penalty of VIPS; it is why VIGOR's reward needs no ``-log q``
-term: the discriminator already estimates ``log p*(o) - log q_old(o)`` (see the reference spec, 2.4).
+term: the discriminator already estimates ``log p*(o) - log q_old(o)`` (docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def _solve_normal_equations(
     gram.div_(std[:, :, None] * std[:, None, :])
     gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
     gram_chol, info = torch.linalg.cholesky_ex(gram)
-    # two triangular solves: ~15x faster than cholesky_solve for one right-hand side
+    # two triangular solves: much faster than cholesky_solve for one right-hand side
     half = torch.linalg.solve_triangular(gram_chol, rhs / std[..., None], upper=False)
     theta = torch.linalg.solve_triangular(gram_chol.transpose(1, 2), half, upper=True)[..., 0] / std
     return theta, info == 0

@@ -367,7 +367,6 @@ def simulate(
     *,
     nthread: int = 1,
     backend: str = "batch",
-    mode: str = "stage",
 ) -> PushResult:
     """Execute planned rod paths in the stage scene, one independent episode per path.
 
@@ -376,20 +375,11 @@ def simulate(
         settings: physics and timing (``PushSettings()``, the converged defaults, when None).
         nthread: threads to simulate on (the episodes are spread over them).
         backend: ``"batch"`` (``mujoco.batch``), ``"rollout"`` (``mujoco.rollout``) or ``"threads"``.
-        mode: ``"stage"`` (the compliant x-y stage) or ``"panda"`` (the arm through inverse kinematics,
-            :func:`.panda_execution.simulate_panda`; ``backend`` is ignored there).
 
     Returns:
         The final box poses, executed rod paths and box poses at the knots (``PushResult``).
     """
     settings = settings or PushSettings()
-    if mode == "panda":
-        # imported here, not at the top: panda_execution builds on this module (settings, schedule, result)
-        from vigor.tasks.box_pusher.panda_execution import simulate_panda
-
-        return simulate_panda(paths, settings, nthread=nthread)
-    if mode != "stage":
-        raise ValueError(f"unknown Box Pusher mode {mode!r}; choose 'panda' or 'stage'")
     paths = _check_paths(paths)
     if backend not in RUNNERS:
         raise ValueError(f"unknown backend {backend!r}; choose from {list(BACKENDS)}")

@@ -15,7 +15,7 @@ Modes:
   ``set_physics_options``) added to the arm's spec from the Panda Reacher's ``panda.xml``, with the rod
   mounted on the arm's ``hand`` body, pointing down along the hand's approach axis, its lowest point
   ``PANDA_ROD_EXTENSION`` beyond the grasp target (site ``rod_tip``). The arm's joint servos are driven by
-  inverse kinematics (``physics.simulate_panda``) so that the tip follows the planned x-y path at
+  inverse kinematics (``panda_execution.simulate_panda``) so that the tip follows the planned x-y path at
   ``ROD_CLEARANCE`` above the table with the hand pointing straight down.
 
 Physical parameters follow fancy_gym's box-pushing scene (box mass 2.0 kg, friction 0.3, elliptic cones,

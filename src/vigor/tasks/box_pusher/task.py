@@ -3,8 +3,8 @@
 **Frame and rod.** The scene's world frame (``scene.py``): the box starts centred at ``BOX_START =
 (0.5, 0, yaw 0)``; ``x`` points away from the robot, ``y`` to its left. The policy plans the rod's ``x, y``
 path in task space; it is executed by a compliant x-y stage (mode ``stage``, training and evaluation) or
-by the Panda arm through inverse kinematics (mode ``panda``, :mod:`.physics`), which both yield when the
-rod pushes the box, so the executed path deviates from the planned one during contact (paper Figure 10).
+by the Panda arm through inverse kinematics (mode ``panda``, :mod:`.panda_execution`), which both yield when
+the rod pushes the box, so the executed path deviates from the planned one during contact (paper Figure 10).
 
 **ProMP** (:func:`box_pusher_promp`): 7 normalised RBF bases x 2 dimensions (x, y), 50 steps, centres
 ``linspace(0, 1, 7)``, width (variance) 0.005 as the reachers, no zero bases: the start point is part of
@@ -66,6 +66,7 @@ import torch
 
 from vigor.promp import ProMP, linspace_centres
 from vigor.tasks.base import ArrayLike, Task, as_tensor
+from vigor.tasks.box_pusher.panda_execution import simulate_panda
 from vigor.tasks.box_pusher.physics import simulate
 from vigor.tasks.box_pusher.scene import BOX_HALF_SIZE, BOX_START
 
@@ -230,8 +231,8 @@ class BoxPusher(Task):
         points = torch.cat((start[:, :, :8], target[:, :, :8], start[:, :, 8:], target[:, :, 8:]), dim=2)
         out = torch.empty(N, T, NUM_FEATURES, dtype=dtype)
         # broadcasts over the 18 points straight into the output layout, in chunks of samples whose
-        # temporaries stay in cache, with in-place arithmetic: this runs on every policy sample, and
-        # per-feature writes into the strided output or whole-batch temporaries were 5-10x slower
+        # temporaries stay in cache, with in-place arithmetic: this runs on every policy sample, where
+        # per-feature writes into the strided output or whole-batch temporaries are much slower
         for first in range(0, N, _CHUNK):
             part = slice(first, first + _CHUNK)
             dx = x[part, :, None] - points[part, :, :, 0]
@@ -247,7 +248,8 @@ class BoxPusher(Task):
         """Execute planned rod paths ``[N, T, 2]`` (m, world) in ``mode`` (default: the task's) and return
         the :class:`~vigor.tasks.box_pusher.physics.PushResult`."""
         paths = as_tensor(trajectories).detach().double().cpu().numpy()
-        return simulate(paths, nthread=_simulation_threads(), mode=mode or self.mode)
+        execute = simulate_panda if (mode or self.mode) == "panda" else simulate
+        return execute(paths, nthread=_simulation_threads())
 
     def metrics(self, trajectories: ArrayLike, contexts: ArrayLike) -> dict[str, torch.Tensor]:
         result = self.simulate(trajectories)

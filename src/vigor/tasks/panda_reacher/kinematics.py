@@ -1,6 +1,6 @@
 """Forward kinematics of the Franka Emika Panda, written out by hand (no pinocchio, no URDF parsing).
 
-The chain is the one of the original code's ``panda_pinocchio.urdf`` (reference spec 4.2):
+The chain is the one of the original code's ``panda_pinocchio.urdf``:
 ``T = prod_i [Trans(xyz_i) RotX(roll_i) RotZ(q_i)]`` over joints 1-7, then ``Trans(0, 0, 0.107)`` (flange,
 ``panda_link8``), ``RotZ(-pi/4)`` (hand) and ``Trans(0, 0, 0.105)`` (``panda_grasptarget``). Every fixed
 rotation is a roll of +-pi/2 about x, i.e. an axis permutation with a sign flip; they are applied as such
@@ -16,8 +16,8 @@ Three ways in, for three kinds of callers:
   numpy), for descriptors, plots and inverse kinematics;
 * :func:`grasp_target_joint_major`: the hot path of the policy update (92,160 rollouts x 50 steps per
   iteration), joint-major ``[6, ...]`` in, ``[3, ...]`` out, the same element-wise formula on flat
-  vectors in cache-sized chunks (4.6 M float32 configurations in about 0.2-0.3 s on one core, 4x faster
-  than :func:`grasp_target` on ``[N, 6]``: trailing axes of length 3 to 6 are slow in torch);
+  vectors in cache-sized chunks (faster than :func:`grasp_target` on ``[N, 6]``: trailing axes of length
+  3 to 6 are slow in torch; BENCHMARKS.md has the timing);
 * :func:`panda_mjcf_path`: a MuJoCo model of the same arm (``panda.xml`` beside this module), for simulated
   tasks.
 """

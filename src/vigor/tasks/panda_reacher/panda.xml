@@ -1,6 +1,6 @@
 <!--
   Franka Emika Panda arm (no gripper actuation), written for vigor from the public kinematic parameters of the
-  Panda URDF (the chain of the original VIGOR code, reference spec 4.2). Primitive geoms only, no meshes.
+  Panda URDF (the chain the original VIGOR code uses). Primitive geoms only, no meshes.
 
   Kinematics: body linkI is the frame of jointI (pos = the joint origin's xyz, xyaxes = its roll of +-pi/2
   about x, exact), every joint turns about its local z. hand = panda_link8 (0.107 along link7's z) turned

@@ -33,7 +33,7 @@ WORKSPACE = (np.array([0.0, -0.5, 0.0]), np.array([1.0, 0.5, 1.0]))
 
 
 def panda_promp() -> ProMP:
-    """The Panda ProMP of the paper's data (spec 3.3): 8 bases x 6 joints, 2 zero bases, centres
+    """The Panda ProMP of the paper's data: 8 bases x 6 joints, 2 zero bases, centres
     ``linspace(0.01, 1.01, 10)``, width 0.005, no weight scaling, 50 steps, added to the start
     configuration."""
     return ProMP(

@@ -1,4 +1,4 @@
-# EM+D-REX on the Panda Reacher: the paper's settings (Table 3; reference spec sections 6.1 and 9.3).
+# EM+D-REX on the Panda Reacher: the paper's settings (Table 3).
 # The original ran 31 recorded iterations x 10 policy updates = 310 updates.
 iterations: 310
 descriptor: geometric

@@ -1,4 +1,4 @@
-# VIGOR on the Panda Reacher: the paper's settings (Table 1, Table 2; reference spec section 9.2).
+# VIGOR on the Panda Reacher: the paper's settings (Table 1, Table 2).
 iterations: 301
 descriptor: geometric
 data:

@@ -1,5 +1,5 @@
 # BC-GMM(T) on the Planar Reacher: the paper's settings
-# (appendix B.3, Table 7; reference spec sections 6.2 and 9.4).
+# (appendix B.3, Table 7).
 # Training length is bc.epochs (passes over the demonstrations); `iterations` is not used by this method.
 data:
   num_train_contexts: 6
