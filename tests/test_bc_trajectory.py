@@ -17,13 +17,13 @@ from vigor.config import TrajectoryBCConfig, resolve_config
 from vigor.errors import UserError
 from vigor.methods import METHODS
 from vigor.methods.bc_trajectory import (
-    FlatAdam,
     MixtureDensityMLP,
     fit_trajectory_bc,
     log_every,
     train_bc_trajectory,
 )
 from vigor.methods.common import ExperimentData
+from vigor.optim import Adam
 from vigor.runs import RunDirectory
 
 D_ = torch.distributions
@@ -75,9 +75,14 @@ def test_initialisation_is_sb3_like():
     assert torch.all(net.log_std == 0)
 
 
-def test_flat_adam_matches_torch_adam():
+@pytest.mark.parametrize("fused", [True, False])
+def test_flat_adam_matches_torch_adam(fused, monkeypatch):
+    """One flat vector with a hand-written gradient: torch's fused kernel, and without it (older torch) the
+    plain tensor-op update; a state saved under the older ``step`` key still loads."""
+    if not fused:
+        monkeypatch.delattr(torch, "_fused_adam_", raising=False)
     params, grad = torch.randn(50), torch.zeros(50)
-    ours = FlatAdam(params, grad, lr=1e-2)
+    ours = Adam(params, lr=1e-2, grad=grad)
     reference = params.clone().requires_grad_()
     adam = torch.optim.Adam([reference], lr=1e-2)
     for _ in range(20):
@@ -87,6 +92,11 @@ def test_flat_adam_matches_torch_adam():
         reference.grad = g.clone()
         adam.step()
     torch.testing.assert_close(params, reference.detach())
+    state = ours.state_dict()
+    restored = Adam(params.clone(), lr=1e-2, grad=torch.zeros(50))
+    state["step"] = state.pop("steps")  # the older layout
+    restored.load_state_dict(state)
+    assert float(restored.steps) == 20 and torch.equal(restored.exp_avg_sq, ours.exp_avg_sq)
 
 
 # ------------------------------------------------------------------------------------------ multimodality

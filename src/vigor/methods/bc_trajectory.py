@@ -61,6 +61,7 @@ from vigor.methods.common import (
     seed_everything,
     write_results,
 )
+from vigor.optim import Adam
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
 from vigor.runtime import flush_denormals
@@ -221,43 +222,6 @@ class MixtureDensityMLP:
                 d_h = d_pre @ self._p[2 * i]
 
 
-class FlatAdam:
-    """Adam (torch's defaults: betas 0.9/0.999, eps 1e-8, no weight decay) on one flat tensor: a single
-    fused kernel per step where torch has it, else the same update in plain tensor ops."""
-
-    def __init__(self, params: torch.Tensor, grad: torch.Tensor, lr: float) -> None:
-        self.params, self.grad, self.lr = params, grad, lr
-        self.exp_avg = torch.zeros_like(params)
-        self.exp_avg_sq = torch.zeros_like(params)
-        self.step_count = torch.zeros((), dtype=torch.float32)
-
-    def step(self) -> None:
-        self.step_count.add_(1)
-        if hasattr(torch, "_fused_adam_"):
-            torch._fused_adam_(
-                [self.params], [self.grad], [self.exp_avg], [self.exp_avg_sq], [], [self.step_count],
-                lr=self.lr, beta1=0.9, beta2=0.999, weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False,
-            )  # fmt: skip
-            return
-        t = float(self.step_count)
-        self.exp_avg.lerp_(self.grad, 0.1)
-        self.exp_avg_sq.mul_(0.999).addcmul_(self.grad, self.grad, value=0.001)
-        denom = self.exp_avg_sq.sqrt().div_(math.sqrt(1.0 - 0.999**t)).add_(1e-8)
-        self.params.addcdiv_(self.exp_avg, denom, value=-self.lr / (1.0 - 0.9**t))
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {
-            "exp_avg": self.exp_avg.clone(),
-            "exp_avg_sq": self.exp_avg_sq.clone(),
-            "step": self.step_count.clone(),
-        }
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        self.exp_avg.copy_(state["exp_avg"])
-        self.exp_avg_sq.copy_(state["exp_avg_sq"])
-        self.step_count.copy_(state["step"])
-
-
 def check_bc_config(bc: TrajectoryBCConfig, num_examples: int) -> None:
     """One-line errors for settings that cannot train."""
     if bc.num_components < 1 or bc.layers < 0 or bc.width < 1:
@@ -306,7 +270,7 @@ class TrajectoryBCTrainer:
             self.inputs.shape[1], self.targets.shape[1], bc.layers, bc.width, bc.num_components,
             bc.train_mixture_weights,
         )  # fmt: skip
-        self.optimizer = FlatAdam(self.net.params, self.net.grad, bc.learning_rate)
+        self.optimizer = Adam(self.net.params, bc.learning_rate, grad=self.net.grad)
         self.generator = generator
         self.epoch = 0  #: completed epochs
         self.stopped = False  #: early stopping ended the training
