@@ -12,8 +12,9 @@ import torch
 from torch import nn
 
 from vigor.config import DiscriminatorConfig
-from vigor.discriminator import DiscriminatorEnsemble, EnsembleDiscriminator, MaskedAdam, interleave_order
+from vigor.discriminator import DiscriminatorEnsemble, EnsembleDiscriminator, interleave_order
 from vigor.errors import UserError
+from vigor.optim import Adam
 
 torch.set_num_threads(1)
 
@@ -139,7 +140,7 @@ def test_masked_adam_matches_torch_adam_and_freezes_inactive_members() -> None:
     net = EnsembleDiscriminator(3, F_, dropout=0.0)
     reference = [p[1].detach().clone().requires_grad_(True) for p in net.parameters()]
     torch_adam = torch.optim.Adam(reference, lr=1e-2)
-    adam = MaskedAdam(net.parameters(), lr=1e-2)
+    adam = Adam(net.parameters(), lr=1e-2, num_members=3)
     x = torch.randn(3, 5, T, F_)
     target = torch.randn(3, 5, T)
     frozen_params, frozen_m, frozen_v = None, None, None

@@ -1,0 +1,370 @@
+"""What training ``E`` independent networks as one batched model needs, shared by VIGOR's discriminators
+(:mod:`.training`) and D-REX's ranking reward networks (:mod:`.ranking`).
+
+:class:`MemberEnsemble` owns the :class:`~vigor.discriminator.nets.EnsembleDiscriminator`, one generator per
+member for its initial weights and its shuffles, the dropout masks, the training epoch loop (per-member
+minibatch orders, masked Adam steps, frozen batch-norm statistics of stopped members), the inference network
+of the reward pass, input checks and the checkpoint state. :class:`EarlyStopping` is the per-member early
+stopping of one fit, with best-weight snapshots. A subclass adds its loss, its data layout and its metrics.
+
+Every member only reads and writes its own slice of every parameter and buffer (the leading dimension), so
+member ``e`` trains as it would alone (up to float rounding): its weights and shuffles come from generators
+seeded by ``(seed, e)``; a stopped member draws no shuffles, and its parameters, Adam state and batch-norm
+statistics stay frozen; the ensemble's loss is the sum of the members' losses, so each member gets its own
+gradient. Only the dropout masks of all members come from one stream.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Sequence
+from copy import deepcopy
+
+import numpy as np
+import torch
+
+from vigor.config import DiscriminatorConfig
+from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
+from vigor.errors import UserError
+from vigor.optim import Adam
+
+
+# -------------------------------------------------------------------------------------------- helpers
+def default_device() -> torch.device:
+    """CUDA when available, else CPU (chosen once per ensemble; CUDA is never required)."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def broadcast_members(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``[E]`` -> ``[E, 1, ..., 1]`` broadcastable against ``like`` (leading member dimension)."""
+    return mask.view(-1, *([1] * (like.dim() - 1)))
+
+
+def gather_members(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[e, index[e]]`` for every member: ``x`` ``[E, n, ...]``, ``index`` ``[E, b]`` -> ``[E, b, ...]``.
+
+    One ``index_select`` on the flattened samples (``take_along_dim`` is several times slower here).
+    """
+    E, n = x.shape[:2]
+    flat_index = (index + n * torch.arange(E, device=index.device).unsqueeze(1)).reshape(-1)
+    return x.reshape(E * n, *x.shape[2:]).index_select(0, flat_index).view(*index.shape, *x.shape[2:])
+
+
+def derived_seed(seed: int, *stream: int) -> int:
+    """An independent seed per purpose, all derived from ``seed``: (0, e) initial weights of member ``e``,
+    (1, e) shuffles of member ``e``, (2,) dropout masks."""
+    state = np.random.SeedSequence([int(seed) % 2**64, *stream]).generate_state(1, dtype=np.uint64)[0]
+    return int(state) & 0x7FFF_FFFF_FFFF_FFFF
+
+
+def seeded_generator(seed: int, *stream: int) -> torch.Generator:
+    return torch.Generator().manual_seed(derived_seed(seed, *stream))
+
+
+def resolve_precision(precision: str, device: torch.device, option: str = "reward_precision") -> torch.dtype:
+    """The dtype of a precision setting (``reward_precision``, ``training_precision``): ``float32``,
+    ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX), where it makes
+    the reward pass several times faster; float32 elsewhere (emulated bfloat16 is slow). ``option`` names
+    the setting in the error message."""
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if precision != "auto":
+        raise UserError(f"--set discriminator.{option}={precision!r}: choose auto, float32 or bfloat16")
+    native = device.type == "cpu" and getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+    return torch.bfloat16 if native else torch.float32
+
+
+def training_autocast(config: DiscriminatorConfig, device: torch.device) -> torch.autocast:
+    """The autocast context of the training forward passes: bfloat16 mixed precision where
+    ``config.training_precision`` resolves to it (weights, gradients, Adam and the loss stay float32),
+    a no-op otherwise. It speeds up the training steps of the large Box Pusher networks (BENCHMARKS.md)."""
+    dtype = resolve_precision(config.training_precision, device, "training_precision")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
+
+
+# ------------------------------------------------------------------------------------- early stopping
+class EarlyStopping:
+    """Per-member early stopping over the epochs of one fit (tensors: ``[E]``, one value per member).
+
+    The first ``warmup + 1`` epochs never count. Afterwards an improvement of a member's validation loss
+    snapshots the member (its parameters and batch-norm statistics) and resets its patience; anything else
+    costs one patience, and at 0 the member stops, gets its best snapshot back and stays frozen for the rest
+    of the fit. The epoch that triggers a stop is not part of the member's history: neither its epoch
+    count nor its recorded metrics include it.
+
+    Args:
+        optimizer: the fit's :class:`~vigor.optim.Adam` (per member); its flat buffer is what is snapshot.
+        buffers: the network's buffers (batch-norm statistics), snapshot with the parameters.
+        warmup, patience: the settings above.
+        metrics: names of the per-member metrics to record for every counted epoch (see :attr:`last`).
+    """
+
+    #: the tensors in :meth:`state_dict` (besides ``epoch``, ``warmup``, ``last_<metric>``, ``best_buffers``)
+    _SAVED_TENSORS = ("active", "has_best", "best_loss", "best_epoch", "patience", "epochs", "best_params")
+
+    def __init__(
+        self,
+        optimizer: Adam,
+        buffers: Sequence[torch.Tensor],
+        warmup: int,
+        patience: int,
+        metrics: Iterable[str],
+    ) -> None:
+        E, device = optimizer.num_members, optimizer.flat.device
+
+        def full(value: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            return torch.full((E,), value, dtype=dtype, device=device)
+
+        self.optimizer, self.buffers, self.max_patience = optimizer, list(buffers), patience
+        self.epoch = 0  #: the next epoch to run
+        self.warmup = warmup  #: epochs still to run before validation counts (negative: counting)
+        self.active = full(True, torch.bool)  #: members still training
+        self.has_best = full(False, torch.bool)  #: members with a best validation snapshot
+        self.best_loss = full(math.inf)
+        self.best_epoch = full(-1, torch.int64)
+        self.patience = full(patience, torch.int64)  #: epochs left without improvement
+        self.epochs = full(0, torch.int64)  #: recorded epochs
+        #: the metrics of each member's last recorded epoch (NaN before the first)
+        self.last = {name: full(math.nan) for name in metrics}
+        self.best_params = optimizer.flat.clone()
+        self.best_buffers = [b.clone() for b in self.buffers]
+
+    @property
+    def counting(self) -> bool:
+        """Whether the validation loss of the coming epoch counts (the warmup is over)."""
+        return self.warmup < 0
+
+    def update(self, validation_loss: torch.Tensor | None, metrics: dict[str, torch.Tensor]) -> None:
+        """End an epoch (without moving :attr:`epoch`): ``validation_loss`` ``[E]`` where it counts, ``None``
+        for a warmup epoch or without a validation set; ``metrics`` the epoch's values of every metric."""
+        if validation_loss is None:
+            self.warmup -= 1
+            stop = torch.zeros_like(self.active)
+        else:
+            improved = self.active & (validation_loss < self.best_loss)
+            self.best_loss = torch.where(improved, validation_loss, self.best_loss)
+            self.best_epoch = torch.where(improved, self.epoch, self.best_epoch)
+            self.has_best |= improved
+            if bool(improved.any()):
+                self._snapshot(improved)
+            self.patience = torch.where(improved, self.max_patience, self.patience - self.active.long())
+            stop = self.active & ~improved & (self.patience <= 0)
+        recorded = self.active & ~stop
+        self.epochs += recorded.long()
+        self.last = {name: torch.where(recorded, metrics[name], value) for name, value in self.last.items()}
+        if bool(stop.any()):
+            self.restore(stop)
+        self.active &= ~stop
+
+    def _snapshot(self, members: torch.Tensor) -> None:
+        opt = self.optimizer
+        self.best_params.copy_(torch.where(opt.expand(members), opt.flat, self.best_params))
+        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
+            snapshot.copy_(torch.where(broadcast_members(members, b), b, snapshot))
+
+    def restore(self, members: torch.Tensor) -> None:
+        """Give the ``members`` (``[E]`` bool) their best snapshot back."""
+        opt = self.optimizer
+        opt.flat.copy_(torch.where(opt.expand(members), self.best_params, opt.flat))
+        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
+            b.copy_(torch.where(broadcast_members(members, b), snapshot, b))
+
+    def state_dict(self) -> dict:
+        """Copies on the CPU (the fit goes on changing its tensors in place)."""
+        state = {name: getattr(self, name) for name in ("epoch", "warmup", *self._SAVED_TENSORS)}
+        state.update({f"last_{name}": value for name, value in self.last.items()})
+        state = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
+        state["best_buffers"] = [b.detach().cpu().clone() for b in self.best_buffers]
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (the optimiser and the networks are restored separately)."""
+        self.epoch, self.warmup = state["epoch"], state["warmup"]
+        for name in self._SAVED_TENSORS:
+            getattr(self, name).copy_(state[name])
+        for name, value in self.last.items():
+            value.copy_(state[f"last_{name}"])
+        for b, saved in zip(self.best_buffers, state["best_buffers"], strict=True):
+            b.copy_(saved)
+
+
+# ------------------------------------------------------------------------------------------- ensemble
+class MemberEnsemble:
+    """``E`` networks as one batched model, trained member by member (the base of the two ensembles).
+
+    Args:
+        config: architecture and training hyperparameters (``E = config.num_discriminators``).
+        num_features: ``F``, descriptor features per step; num_steps: ``T``, steps per descriptor time
+            series (checked on every call).
+        seed: seeds the initial weights, the shuffles and the dropout masks.
+        device: where the networks live; CUDA when available if ``None``.
+    """
+
+    #: what a checkpoint holds, for the error message of a mismatching one
+    _checkpoint_name = "ensemble"
+
+    def __init__(
+        self,
+        config: DiscriminatorConfig,
+        num_features: int,
+        num_steps: int,
+        seed: int,
+        device: torch.device | str | None = None,
+    ) -> None:
+        self.config = dataclasses.replace(config)
+        self.num_features, self.num_steps = num_features, num_steps
+        self.device = torch.device(device) if device is not None else default_device()
+        E = config.num_discriminators
+        # per-member generators: member e's weights and shuffles depend on (seed, e) only, not on E; the
+        # weights are drawn on the CPU so that an ensemble starts from the same weights on every device
+        initial = [seeded_generator(seed, 0, e) for e in range(E)]
+        self.network = EnsembleDiscriminator.from_config(config, num_features, initial).to(self.device)
+        self.network.eval()
+        self.num_members = self.network.num_members
+        # CPU generators: the permutations are tiny and moved to the device
+        self.shuffle_generators = [seeded_generator(seed, 1, e) for e in range(E)]
+        self.dropout_masks = DropoutMasks(derived_seed(seed, 2), self.device)
+        self._autocast = training_autocast(config, self.device)
+        self._bf16_copy: torch.nn.Module | None = None
+
+    # ------------------------------------------------------------------------------------------ training
+    def _new_optimizer(self) -> Adam:
+        """Adam over the network's parameters with per-member steps (they become views of its buffer)."""
+        return Adam(self.network.parameters(), self.config.learning_rate, num_members=self.num_members)
+
+    def _early_stopping(self, optimizer: Adam, metrics: Iterable[str]) -> EarlyStopping:
+        cfg = self.config
+        return EarlyStopping(optimizer, list(self.network.buffers()), cfg.warmup, cfg.patience, metrics)
+
+    def _permutations(self, n: int, active: torch.Tensor | None = None) -> torch.Tensor:
+        """``[E, n]``: a random permutation of ``range(n)`` per member, from that member's generator.
+
+        Stopped members (``active`` false) get the identity without drawing, so that every member's random
+        stream, and hence its training, is the same as if it were trained alone.
+        """
+        flags = [True] * self.num_members if active is None else active.tolist()
+        identity = torch.arange(n)
+        return torch.stack(
+            [
+                torch.randperm(n, generator=g) if flag else identity
+                for g, flag in zip(self.shuffle_generators, flags, strict=True)
+            ]
+        ).to(self.device)
+
+    def _run_epoch(
+        self,
+        optimizer: Adam,
+        n: int,
+        active: torch.Tensor,
+        minibatch: Callable[[torch.Tensor], Sequence[torch.Tensor]],
+    ) -> list[torch.Tensor]:
+        """One training epoch of the ``active`` members over their ``n >= 1`` training samples.
+
+        Every member visits its samples in a fresh order of its own, in minibatches of ``batch_size``.
+        ``minibatch(index)`` gets the ``[E, b]`` sample indices, runs the forward pass (the network is in
+        training mode) and returns the ``[E]`` losses, then any further ``[E]`` per-member sums (such as
+        correct predictions). Returns the epoch's ``[E]`` mean loss per sample, then each sum over the
+        epoch divided by ``n``.
+        """
+        self.network.train()
+        buffers = list(self.network.buffers())  # BN statistics; none without batch norm
+        order = self._permutations(n, active)
+        totals: list[torch.Tensor] = []
+        for start in range(0, n, self.config.batch_size):
+            index = order[:, start : start + self.config.batch_size]  # [E, b]
+            saved = [b.clone() for b in buffers]  # BN running stats of stopped members must not move
+            loss, *sums = minibatch(index)
+            optimizer.zero_grad()
+            # members are independent, so the gradient of the sum is each member's own gradient; where()
+            # rather than a product keeps a stopped member's NaN loss from poisoning the others
+            torch.where(active, loss, 0.0).sum().backward()
+            optimizer.step(active)
+            with torch.no_grad():
+                for b, old in zip(buffers, saved, strict=True):
+                    b.copy_(torch.where(broadcast_members(active, b), b, old))
+                values = [loss.detach() * index.shape[1], *sums]
+                if not totals:
+                    totals = [
+                        torch.zeros(self.num_members, dtype=torch.float32, device=self.device) for _ in values
+                    ]
+                for total, value in zip(totals, values, strict=True):
+                    total += value
+        return [total / n for total in totals]
+
+    # --------------------------------------------------------------------------------------- inference
+    def _prepare(self, x: torch.Tensor, name: str, dim: int = 3) -> torch.Tensor:
+        """Check ``[..., T, F]`` and convert to the networks' float32 on their device."""
+        x = torch.as_tensor(x)
+        if x.dim() != dim or tuple(x.shape[-2:]) != (self.num_steps, self.num_features):
+            raise ValueError(
+                f"{name}: expected {dim} dimensions ending in [T={self.num_steps}, "
+                f"F={self.num_features}], got {list(x.shape)}"
+            )
+        return x.to(device=self.device, dtype=torch.float32)
+
+    @torch.no_grad()
+    def reward(self, descriptors: torch.Tensor) -> torch.Tensor:
+        """The mean over members of the trajectory logits (the summed stepwise outputs: VIGOR's reward
+        ``phi``, D-REX's predicted return ``R(O)``), in the configured ``reward_precision`` (eval mode,
+        chunked).
+
+        Args:
+            descriptors: ``[N, T, F]`` (float64 or float32; numpy accepted).
+
+        Returns:
+            ``[N]`` float64 on the device of ``descriptors``.
+        """
+        x = torch.as_tensor(descriptors)
+        out_device = x.device
+        x = self._prepare(x, "descriptors")
+        network = self._inference_network()
+        dtype = next(network.parameters()).dtype
+        return network.mean_trajectory_logits(x.to(dtype), self.config.chunk_size).to(out_device)
+
+    def _inference_network(self) -> torch.nn.Module:
+        """The network in eval mode, in the reward precision: a bfloat16 copy (cached until the weights
+        change) where ``reward_precision`` asks for it, else the float32 network itself."""
+        if resolve_precision(self.config.reward_precision, self.device) == torch.float32:
+            self.network.eval()
+            return self.network
+        if self._bf16_copy is None:
+            self._bf16_copy = deepcopy(self.network).to(torch.bfloat16).eval()
+        return self._bf16_copy
+
+    def _weights_changed(self) -> None:
+        """Drop the cached bfloat16 copy (called before training and when a checkpoint is loaded)."""
+        self._bf16_copy = None
+
+    # ------------------------------------------------------------------------------------ checkpoints
+    def _shape(self) -> dict:
+        return {
+            "num_members": self.num_members,
+            "num_features": self.num_features,
+            "num_steps": self.num_steps,
+            "architecture": self.config.architecture,
+        }
+
+    def state_dict(self) -> dict:
+        """The networks (weights and BN statistics), the generator states and the shapes."""
+        return {
+            "network": {k: v.detach().clone() for k, v in self.network.state_dict().items()},
+            "shuffle_generators": [g.get_state() for g in self.shuffle_generators],
+            "dropout_masks": self.dropout_masks.get_state(),
+            "shape": self._shape(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` into an ensemble built with the same config and shapes."""
+        if state.get("shape") != self._shape():
+            raise UserError(
+                f"{self._checkpoint_name} checkpoint is for {state.get('shape')}, "
+                f"this run needs {self._shape()}"
+            )
+        self.network.load_state_dict(state["network"])
+        for g, g_state in zip(self.shuffle_generators, state["shuffle_generators"], strict=True):
+            g.set_state(g_state)
+        self.dropout_masks.set_state(state["dropout_masks"])
+        self._weights_changed()
