@@ -17,13 +17,13 @@ from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
 from vigor.methods import METHODS, driver
 from vigor.methods.bc_trajectory import (
-    FlatAdam,
     TrajectoryBC,
     TrajectoryBCConfig,
     TrajectoryMixtureBC,
     fit_trajectory_bc,
     log_every,
 )
+from vigor.optim import Adam
 from vigor.policy.mdn import MixtureDensityMLP
 from vigor.runner import prepare, resolve_config, train
 from vigor.runs import RunDirectory
@@ -77,9 +77,14 @@ def test_initialisation_is_sb3_like():
     assert torch.all(net.log_std == 0)
 
 
-def test_flat_adam_matches_torch_adam():
+@pytest.mark.parametrize("fused", [True, False])
+def test_flat_adam_matches_torch_adam(fused, monkeypatch):
+    """One flat vector with a hand-written gradient: torch's fused kernel, and without it (older torch) the
+    plain tensor-op update; a state saved under the older ``step`` key still loads."""
+    if not fused:
+        monkeypatch.delattr(torch, "_fused_adam_", raising=False)
     params, grad = torch.randn(50), torch.zeros(50)
-    ours = FlatAdam(params, grad, lr=1e-2)
+    ours = Adam(params, lr=1e-2, grad=grad)
     reference = params.clone().requires_grad_()
     adam = torch.optim.Adam([reference], lr=1e-2)
     for _ in range(20):
@@ -89,6 +94,11 @@ def test_flat_adam_matches_torch_adam():
         reference.grad = g.clone()
         adam.step()
     torch.testing.assert_close(params, reference.detach())
+    state = ours.state_dict()
+    restored = Adam(params.clone(), lr=1e-2, grad=torch.zeros(50))
+    state["step"] = state.pop("steps")  # the older layout
+    restored.load_state_dict(state)
+    assert float(restored.steps) == 20 and torch.equal(restored.exp_avg_sq, ours.exp_avg_sq)
 
 
 # ------------------------------------------------------------------------------------------ multimodality
