@@ -1,4 +1,5 @@
-"""The packaged experiment configs: one per task and trajectory method, with the paper's Tables 2, 3, 6, 7."""
+"""The packaged experiment configs: one per paper task and trajectory method, with the paper's Tables 2, 3,
+6, 7; and the checks every setting gets when a config is resolved."""
 
 from __future__ import annotations
 
@@ -6,13 +7,15 @@ import itertools
 
 import pytest
 
+from vigor.errors import UserError
 from vigor.runner import resolve_config
-from vigor.tasks import TASKS
+from vigor.tasks import BUILTIN_SPECS
 
 METHODS = ("vigor", "drex", "bc-t", "bcgmm-t")
+PAPER_TASKS = [spec.name for spec in BUILTIN_SPECS]  # a registered task of your own has its own values
 
 
-@pytest.mark.parametrize(("task", "method"), list(itertools.product(TASKS, METHODS)))
+@pytest.mark.parametrize(("task", "method"), list(itertools.product(PAPER_TASKS, METHODS)))
 def test_every_task_has_a_config_for_every_trajectory_method(task: str, method: str) -> None:
     config = resolve_config(task, method)
     demos_per_context = {"planar-reacher": 5, "panda-reacher": 5, "box-pusher": 3}[task]  # Table 1
@@ -33,7 +36,7 @@ BC_T = {"planar-reacher": (4, 256), "panda-reacher": (4, 64), "box-pusher": (3, 
 BCGMM_T = {"planar-reacher": (4, 64), "panda-reacher": (3, 64), "box-pusher": (3, 128)}
 
 
-@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("task", PAPER_TASKS)
 def test_paper_hyperparameters_are_the_defaults(task: str) -> None:
     vigor = resolve_config(task, "vigor").discriminator
     assert (vigor.layers, vigor.channels, vigor.kernel_size, vigor.batch_size) == (*VIGOR[task], 64)
@@ -57,3 +60,33 @@ def test_paper_hyperparameters_are_the_defaults(task: str) -> None:
             30000,
             False,
         )
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("policy.num_components=0", "must be in [1, 256]"),
+        ("policy.kl_bound=0", "must be in (0, 100]"),
+        ("policy.kl_bound=nan", "finite"),
+        ("policy.kl_bound=.inf", "finite"),
+        ("discriminator.dropout=1.5", "must be in [0, 0.95]"),
+        ("discriminator.architecture=transformer", "choose from ['cnn', 'mlp', 'lstm']"),
+        ("discriminator.reward_precision=float16", "choose from ['auto', 'float32', 'bfloat16']"),
+        ("discriminator.kernel_size=4", "odd kernel size"),
+        ("evaluation.every=0", "must be in [1, inf)"),
+        ("policy.samples_per_component=10", "quadratic surrogate"),
+        ("method=drex", "cannot change the run's method"),
+        ("drex.noise_levels=3", "unknown config key 'drex'"),
+    ],
+)
+def test_bad_settings_are_refused_when_the_config_is_resolved(override: str, message: str) -> None:
+    with pytest.raises(UserError) as error:
+        resolve_config("planar-reacher", "vigor", overrides=[override])
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_run_carries_only_its_methods_sections() -> None:
+    assert set(resolve_config("planar-reacher", "vigor").sections) == {"policy", "discriminator"}
+    assert set(resolve_config("planar-reacher", "drex").sections) == {"policy", "discriminator", "drex"}
+    assert set(resolve_config("planar-reacher", "bc-t").to_dict()) >= {"bc", "data", "evaluation"}
+    assert "policy" not in resolve_config("planar-reacher", "bc-t").to_dict()

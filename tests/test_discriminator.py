@@ -1,4 +1,4 @@
-"""The discriminator ensemble: architectures, batching over members, training semantics (spec 1.2, 7)."""
+"""The discriminator ensemble: architectures, batching over members, training semantics."""
 
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ def test_members_differ_at_init_and_do_not_depend_on_the_ensemble_size() -> None
 
 
 def test_cnn_member_equals_a_plain_torch_conv1d_stack() -> None:
-    """Padding, kernel orientation, timestamp feature and head against nn.Conv1d (spec 7.1)."""
+    """Padding, kernel orientation, timestamp feature and head against nn.Conv1d."""
     net = EnsembleDiscriminator(3, F_, "cnn", layers=2, channels=8, kernel_size=5, dropout=0.0)
     x = torch.randn(6, T, F_)
     e = 1

@@ -36,7 +36,7 @@ def _random_configurations(count: int, seed: int = 0) -> np.ndarray:
 
 
 def _spec_chain(q: np.ndarray) -> np.ndarray:
-    """The chain of spec 4.2 literally, with generic 4x4 matrices: ``[6]`` -> grasp target ``[3]``."""
+    """The original code's transform chain literally, with generic 4x4 matrices: ``[6]`` -> grasp target."""
 
     def trans(x, y, z):
         m = np.eye(4)

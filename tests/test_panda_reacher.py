@@ -33,7 +33,7 @@ def test_promp_is_the_papers(task):
     # zero weights stay at the start configuration for the whole movement (the 2 zero bases and the start)
     rollout = task.trajectories(np.zeros((1, 48)))
     np.testing.assert_allclose(rollout.numpy()[0], np.broadcast_to(START_POSITION, (50, 6)), atol=0, rtol=0)
-    # the first free basis (centre 0.232) still weighs about 0.005 at z = 0 (spec 3.3): the first step moves
+    # the first free basis (centre 0.232) still weighs about 0.005 at z = 0: the first step moves
     # by ~0.005 per unit weight of that basis, the zero bases (centres 0.01, 0.12) carry the rest
     assert 0.001 < promp.basis[0, 0] < 0.01
     assert promp.basis.shape == (50, 8)

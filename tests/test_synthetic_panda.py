@@ -69,7 +69,7 @@ def test_shapes_and_start(task, demos):
     assert expert.weights.dtype == np.float64 and expert.trajectories.dtype == np.float64
     assert np.isfinite(expert.weights).all() and np.isfinite(expert.trajectories).all()
     np.testing.assert_array_equal(expert.trajectories[:, :, 0], np.broadcast_to(START_POSITION, (12, 10, 6)))
-    # the rollout starts near the start configuration too (the zero bases; spec 3.3: up to 0.015 rad)
+    # the rollout starts near the start configuration too (the zero bases: up to 0.015 rad)
     rollout = _trajectory_sets(task, expert)["rollout"]
     assert np.abs(rollout[:, 0] - START_POSITION).max() < 0.02
 

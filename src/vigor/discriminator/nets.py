@@ -2,13 +2,13 @@
 
 Shapes: ``E`` members, ``B`` samples, ``T`` steps, ``F`` descriptor features, ``C`` channels (CNN channels,
 MLP width or LSTM hidden size), ``k`` kernel size. Every network sees the ``F`` features plus a normalised
-timestamp ``linspace(0, 1, T)`` (spec 7.1), i.e. ``F + 1`` inputs per step, and returns one logit per step;
+timestamp ``linspace(0, 1, T)``, i.e. ``F + 1`` inputs per step, and returns one logit per step;
 the trajectory logit is the sum over the steps.
 
 **Every parameter and buffer has the member index as its leading dimension** (a convolution weight is
 ``[E, C_out, C_in, k]``, a bias ``[E, C_out]``). That is what makes the members independent inside one
 model: member ``e`` only ever reads and writes slice ``e``, so per-member optimiser steps, early-stopping
-snapshots and restores are slicing operations (see :mod:`vigor.discriminator.training`).
+snapshots and restores are slicing operations (see :mod:`vigor.discriminator.members`).
 
 Batching over members:
 
@@ -17,8 +17,8 @@ Batching over members:
   input ``[B, T, F]``, the first layer is one ordinary convolution with ``E * C`` outputs instead, so the
   input is never repeated ``E`` times. Convolutions run as ``conv2d`` on ``[B, channels, 1, T]`` tensors in
   the channels-last memory format, which is exactly the memory layout of a ``[B, T, channels]`` tensor
-  (no transposes of the input) and the layout oneDNN's fast CPU kernels want (about 2x faster than
-  ``conv1d`` on one core, measured). Without autograd (reward and validation passes) on the CPU, each
+  (no transposes of the input) and the layout oneDNN's fast CPU kernels want (faster than ``conv1d``
+  on one core). Without autograd (reward and validation passes) on the CPU, each
   convolution runs with its LeakyReLU fused into the oneDNN kernel (see :func:`_conv_leaky_relu`). The
   1-output head is one matmul of the ``[B*T, E*C]`` activations (a free view of channels-last) with a
   block-diagonal ``[E*C, E*k]`` matrix of the members' taps, plus ``k`` shifted adds: a grouped
@@ -44,7 +44,7 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
 
 ARCHITECTURES = ("cnn", "mlp", "lstm")
-NEGATIVE_SLOPE = 0.01  #: LeakyReLU slope of every hidden layer (spec 7.1)
+NEGATIVE_SLOPE = 0.01  #: LeakyReLU slope of every hidden layer (as the original)
 BN_MOMENTUM, BN_EPS = 0.1, 1e-5  #: torch.nn.BatchNorm1d defaults
 
 
@@ -94,7 +94,7 @@ class DropoutMasks:
             threshold = min(round((1.0 - p) * 2**32), 2**32)
             raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
             # the mask is i.i.d., so filling the storage in memory order is as good as any order; copied
-            # from uint8 because torch's bool -> float copy is ~3x slower (measured)
+            # from uint8 because torch's bool -> float copy is slower
             mask.as_strided((n,), (1,)).copy_(torch.from_numpy((raw < threshold).view(np.uint8)))
         return mask.mul_(1.0 / (1.0 - p))
 
@@ -109,8 +109,11 @@ class DropoutMasks:
         """Restore :meth:`get_state`; a state saved on another kind of device is ignored with a warning
         (the run goes on, but its dropout masks differ from the original run's)."""
         if ("numpy" in state) != (self.device.type == "cpu"):
-            warnings.warn("dropout-mask generator state is from another device type; not restored",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                "dropout-mask generator state is from another device type; not restored",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             return
         if self.device.type == "cpu":
             numpy_state = state["numpy"]
@@ -138,7 +141,7 @@ def _conv_leaky_relu(
     Without autograd on the CPU this is ONE oneDNN call with the activation as a post-op (the operator
     inductor uses; it has no backward, hence only without autograd): the activation is applied to the
     float32 accumulators before the result is stored, which saves a pass over the output (in bfloat16,
-    where element-wise ops are slow, the fused pair is about 3x faster than conv2d + leaky_relu_) and
+    where element-wise ops are slow, the fused pair is much faster than conv2d + leaky_relu_) and
     rounds to bfloat16 only once. In float32 the result is the same as the unfused pair.
     """
     if _FUSED_CONV and h.device.type == "cpu" and not torch.is_grad_enabled():
@@ -168,14 +171,21 @@ class _ConvStack(nn.Module):
     """
 
     def __init__(
-        self, num_members: int, in_features: int, layers: int, channels: int, kernel_size: int,
-        dropout: float, batch_norm: bool, generators: Generators,
+        self,
+        num_members: int,
+        in_features: int,
+        layers: int,
+        channels: int,
+        kernel_size: int,
+        dropout: float,
+        batch_norm: bool,
+        generators: Generators,
     ) -> None:
         super().__init__()
         E, C, k = num_members, channels, kernel_size
         self.num_members, self.channels, self.kernel_size = E, C, k
         self.padding = (k + 1) // 2 - 1  # the original's "same" padding (odd k only, checked by the caller)
-        # cw2's process_config turns dropout into "off" unless 0 < p < 1 (spec 9.1)
+        # as the original's config processing: dropout is "off" unless 0 < p < 1
         self.dropout = dropout if 0.0 < dropout < 1.0 else 0.0
         self.batch_norm = batch_norm
         self.weights = nn.ParameterList()
@@ -206,10 +216,14 @@ class _ConvStack(nn.Module):
                 # per channel over (B, T): channel block e only sees member e's samples, so the statistics
                 # are per member even though the members share one batch_norm call
                 h = F.batch_norm(
-                    h, getattr(self, f"running_mean_{layer}").view(-1),
+                    h,
+                    getattr(self, f"running_mean_{layer}").view(-1),
                     getattr(self, f"running_var_{layer}").view(-1),
-                    self.bn_weights[layer].reshape(-1), self.bn_biases[layer].reshape(-1),
-                    self.training, BN_MOMENTUM, BN_EPS,
+                    self.bn_weights[layer].reshape(-1),
+                    self.bn_biases[layer].reshape(-1),
+                    self.training,
+                    BN_MOMENTUM,
+                    BN_EPS,
                 )
             if self.dropout and self.training:
                 h = _dropout(h, self.dropout, masks)
@@ -228,8 +242,7 @@ class EnsembleDiscriminator(nn.Module):
     Args:
         num_members: ``E``.
         num_features: ``F`` descriptor features per step (the timestamp is added internally).
-        architecture: ``cnn`` (the paper's 1d-CNN, spec 7.1), ``mlp`` (one MLP shared by all steps, 7.2)
-            or ``lstm`` (7.3).
+        architecture: ``cnn`` (the paper's 1d-CNN), ``mlp`` (one MLP shared by all steps) or ``lstm``.
         layers: hidden blocks of the CNN / MLP (ignored by ``lstm``, which has one encoder layer and one
             LSTM layer).
         channels: CNN channels, MLP width, LSTM hidden size (and encoder width).
@@ -246,14 +259,22 @@ class EnsembleDiscriminator(nn.Module):
     """
 
     def __init__(
-        self, num_members: int, num_features: int, architecture: str = "cnn", layers: int = 2,
-        channels: int = 32, kernel_size: int = 5, dropout: float = 0.2, batch_norm: bool = False,
+        self,
+        num_members: int,
+        num_features: int,
+        architecture: str = "cnn",
+        layers: int = 2,
+        channels: int = 32,
+        kernel_size: int = 5,
+        dropout: float = 0.2,
+        batch_norm: bool = False,
         generators: Generators = None,
     ) -> None:
         super().__init__()
         if architecture not in ARCHITECTURES:
-            raise UserError(f"discriminator.architecture must be one of {', '.join(ARCHITECTURES)}, "
-                            f"got {architecture!r}")
+            raise UserError(
+                f"discriminator.architecture must be one of {', '.join(ARCHITECTURES)}, got {architecture!r}"
+            )
         if architecture == "cnn" and kernel_size % 2 == 0:
             # the original padding (k+1)//2-1 shortens the sequence for even k
             raise UserError(f"discriminator.kernel_size must be odd, got {kernel_size}")
@@ -288,8 +309,15 @@ class EnsembleDiscriminator(nn.Module):
     ) -> EnsembleDiscriminator:
         """The ensemble described by ``config`` for ``num_features`` descriptor features."""
         return cls(
-            config.num_discriminators, num_features, config.architecture, config.layers, config.channels,
-            config.kernel_size, config.dropout, config.batch_norm, generators,
+            config.num_discriminators,
+            num_features,
+            config.architecture,
+            config.layers,
+            config.channels,
+            config.kernel_size,
+            config.dropout,
+            config.batch_norm,
+            generators,
         )
 
     def parameters_per_member(self) -> int:
@@ -322,7 +350,7 @@ class EnsembleDiscriminator(nn.Module):
         # k slices rather than unfold().diagonal(): the same forward cost, a faster backward
         logits = y[:, 0:T, :, 0]
         for j in range(1, k):
-            logits = logits + y[:, j:j + T, :, j]
+            logits = logits + y[:, j : j + T, :, j]
         return logits.permute(2, 0, 1) + self.head_bias.view(E, 1, 1)  # [B, T, E] -> [E, B, T] (a view)
 
     def _features(self, descriptors: torch.Tensor, masks: DropoutMasks | None) -> torch.Tensor:
@@ -379,8 +407,10 @@ class EnsembleDiscriminator(nn.Module):
         """
         N, T = descriptors.shape[0], descriptors.shape[-2]
         if self.architecture == "lstm":
-            chunks = [self.trajectory_logits(descriptors[i:i + chunk_size]).double().mean(0)
-                      for i in range(0, N, chunk_size)]
+            chunks = [
+                self.trajectory_logits(descriptors[i : i + chunk_size]).double().mean(0)
+                for i in range(0, N, chunk_size)
+            ]
             return torch.cat(chunks) if chunks else descriptors.new_zeros(0, dtype=torch.float64)
         x = self._inputs(descriptors)
         E, C, k = self.head_weight.shape
@@ -392,9 +422,9 @@ class EnsembleDiscriminator(nn.Module):
         window = inside.view(T, 1, k).expand(T, E, k).reshape(-1).float() / E
         total = torch.empty(N, device=x.device)
         for i in range(0, N, chunk_size):
-            h = self.body(x[i:i + chunk_size], True, None)
+            h = self.body(x[i : i + chunk_size], True, None)
             y = self._head_taps(h, block).view(h.shape[0], T * E * k).float()
-            torch.mv(y, window, out=total[i:i + h.shape[0]])
+            torch.mv(y, window, out=total[i : i + h.shape[0]])
         return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:
@@ -414,8 +444,8 @@ class EnsembleDiscriminator(nn.Module):
             # torch.nn.LSTM's gate order i, f, g, o; one sigmoid over all four (g's part unused) is cheaper
             # than three separate ones
             act = torch.sigmoid(gates)
-            i, f, o = act[..., :C], act[..., C:2 * C], act[..., 3 * C:]
-            c = f * c + i * torch.tanh(gates[..., 2 * C:3 * C])
+            i, f, o = act[..., :C], act[..., C : 2 * C], act[..., 3 * C :]
+            c = f * c + i * torch.tanh(gates[..., 2 * C : 3 * C])
             h = o * torch.tanh(c)
             outputs.append(h)
         hs = torch.stack(outputs, dim=2).view(E, B * T, C)
