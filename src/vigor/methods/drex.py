@@ -50,7 +50,7 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
 from vigor.methods.driver import Method, RunClock
-from vigor.methods.vigor import initial_policies
+from vigor.methods.policy_search import component_rollouts, initial_policies
 from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import check_surrogate_samples, update_components
@@ -247,12 +247,8 @@ def drex_iteration(
         The updated mixtures and the iteration's metrics.
     """
     C, K, D = policies.means.shape
-    with timer("sampling_rollout"):
-        samples = policies.sample_per_component(config.policy.samples_per_component, generator)  # [C,K,S,D]
-        S = samples.shape[2]
-        descriptors = task.rollout(
-            samples.reshape(-1, D).float(), contexts.float().repeat_interleave(K * S, dim=0)
-        )
+    S = config.policy.samples_per_component
+    samples, descriptors = component_rollouts(policies, S, generator, task, contexts, timer)  # [C,K,S,D]
     with timer("reward"):
         returns = reward.reward(descriptors).reshape(C, K * S)
     with timer("log_density"):

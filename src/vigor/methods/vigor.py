@@ -23,6 +23,7 @@ from vigor.demos.split import expert_descriptors
 from vigor.discriminator import DiscriminatorEnsemble
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.methods.driver import Method
+from vigor.methods.policy_search import component_rollouts, initial_policies
 from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import check_surrogate_samples, update_components
@@ -76,10 +77,8 @@ def vigor_iteration(
     # Lines 14-18: per context and component, maximise E_q[phi(O(w))] - KL(q || q_old) with KL <= eps.
     # phi estimates log p*(O) - log q_old(O), so it is the whole reward: with the unit KL penalty of the
     # VIPS step, the -log q and responsibility terms cancel (docs/decisions.md).
-    with timer("sampling_rollout"):
-        samples = policies.sample_per_component(config.policy.samples_per_component, generator)  # [C,K,S,D]
-        S = samples.shape[2]
-        descriptors = task.rollout(samples.reshape(-1, D).float(), contexts32.repeat_interleave(K * S, dim=0))
+    S = config.policy.samples_per_component
+    samples, descriptors = component_rollouts(policies, S, generator, task, contexts, timer)  # [C,K,S,D]
     with timer("reward"):
         rewards = state.discriminators.reward(descriptors).reshape(C * K, S)
     state.policies, policy_metrics = update_components(
@@ -93,18 +92,6 @@ def vigor_iteration(
         }
     )
     return metrics
-
-
-def initial_policies(
-    config: Config, task: Task, num_contexts: int, generator: torch.Generator
-) -> GaussianMixtures:
-    """The initial mixtures of every context: means ~ N(0, init_mean_std^2 I), covariances
-    init_covariance * I (the same for every method that searches policies, from the same seed)."""
-    policy = config.policy
-    return GaussianMixtures.initial(
-        num_contexts, policy.num_components, task.promp.num_params, policy.init_mean_std,
-        policy.init_covariance, generator,
-    )  # fmt: skip
 
 
 class Vigor(Method):
