@@ -325,6 +325,7 @@ def update_components(
     ok = step.status == OK
     metrics = {
         "policy/mean_kl": float(step.kl[ok].mean()) if ok.any() else 0.0,
+        "policy/max_kl": float(step.kl[ok].max()) if ok.any() else 0.0,
         "policy/mean_eta": float(step.eta[ok].mean()) if ok.any() else 0.0,
         "policy/failed_surrogates": int((step.status == FAILED_SURROGATE).sum()),
         "policy/failed_duals": int((step.status == FAILED_DUAL).sum()),
