@@ -35,7 +35,7 @@ def main() -> None:
     run = RunDirectory(args.run)
     config = read_run_config(run)
     task, data = prepare(config)
-    policies, _ = final_policies(run)
+    policies, _ = final_policies(run, config)
     Ct = len(data.train_contexts)
     test = GaussianMixtures(policies.means[Ct:], policies.chols[Ct:])
     samples = config.evaluation.samples_per_component

@@ -29,7 +29,7 @@ from vigor.demos import save_dataset  # noqa: E402
 from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset  # noqa: E402
 from vigor.demos.dataset import load_dataset  # noqa: E402
 from vigor.demos.original import import_original  # noqa: E402
-from vigor.errors import UserError  # noqa: E402
+from vigor.errors import RunInterrupted, UserError  # noqa: E402
 from vigor.evaluation import evaluate_expert  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.driver import build_summary, write_plots  # noqa: E402
@@ -50,7 +50,8 @@ console = Console(stderr=True)
 
 
 def user_errors(command):
-    """Turn :class:`UserError` into one line on stderr and exit status 2."""
+    """Turn :class:`UserError` into one line on stderr and exit status 2, and a run stopped by a signal
+    into one line and exit status 128 + the signal's number (the shell's convention)."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
@@ -59,6 +60,9 @@ def user_errors(command):
         except UserError as error:
             print(f"error: {error}", file=sys.stderr)
             raise typer.Exit(2) from None
+        except RunInterrupted as stop:
+            print(f"stopped: {stop}", file=sys.stderr)
+            raise typer.Exit(128 + stop.signal_number) from None
 
     return wrapper
 
@@ -99,6 +103,8 @@ def train(
                 raise UserError(f"{resume}: is a {resolved.task}/{resolved.method} run, not {name} {given}")
         if iterations is not None:
             apply_overrides(resolved, {"iterations": iterations}, "--iterations")
+        if not (run.checkpoints / "state.pt").exists():
+            console.print(f"note: {resume} has no checkpoint yet; the run starts from its first iteration")
     else:
         if task is None:
             raise UserError("name the TASK to train on, or --resume a run directory")

@@ -1,4 +1,4 @@
-"""The one exception type that the CLI turns into a one-line message and exit status 2."""
+"""The exceptions the CLI turns into one line on stderr: bad input (exit status 2) and an interrupted run."""
 
 
 class UserError(Exception):
@@ -6,3 +6,15 @@ class UserError(Exception):
 
     The message names the file (or option) and the problem in one line.
     """
+
+
+class RunInterrupted(Exception):
+    """A run stopped at a safe point on a signal (SIGTERM, SIGINT): its checkpoint and rows are consistent.
+
+    Attributes:
+        signal_number: the signal that asked for the stop.
+    """
+
+    def __init__(self, message: str, signal_number: int) -> None:
+        super().__init__(message)
+        self.signal_number = signal_number

@@ -21,11 +21,13 @@ from typing import Any
 from vigor.config import Config, build_config, check_sections, parse_set, read_yaml
 from vigor.demos import load_demos
 from vigor.demos.split import ExperimentData, split_data
+from vigor.errors import UserError
 from vigor.evaluation import PolicyEvaluation, evaluate_splits
 from vigor.methods import method_class
-from vigor.methods.driver import ProgressCallback, final_policies
+from vigor.methods.driver import Method, ProgressCallback, final_policies
 from vigor.methods.driver import train as run_method
 from vigor.runs import RunDirectory
+from vigor.runtime import available_memory_bytes
 from vigor.tasks import get_task, task_spec
 from vigor.tasks.base import Task
 
@@ -100,9 +102,23 @@ def train(
     """
     run = run if isinstance(run, RunDirectory) else RunDirectory(run)
     task, data = prepare(config)
-    run.write_config(config)
     method = method_class(config.method)(config, task, data)
+    check_memory(method)
+    if not resume:
+        run.write_config(config)
     return run_method(method, run, resume=resume, progress=progress)
+
+
+def check_memory(method: Method, fraction: float = 0.8) -> None:
+    """Refuse a run whose estimated peak memory exceeds ``fraction`` of what the machine has available."""
+    needed, available = method.memory_bytes(), available_memory_bytes()
+    if available is not None and needed > fraction * available:
+        config = method.config
+        raise UserError(
+            f"{config.task}/{config.method}: needs about {needed / 2**30:.1f} GiB, more than "
+            f"{fraction:.0%} of the {available / 2**30:.1f} GiB available; use fewer samples, components or "
+            "contexts (e.g. --set policy.samples_per_component=...)"
+        )
 
 
 def evaluate_run(
@@ -114,7 +130,7 @@ def evaluate_run(
     if samples is not None:
         config.evaluation.samples_per_component = samples
     task, data = prepare(config)
-    policies, iteration = final_policies(run)
+    policies, iteration = final_policies(run, config)
     C, _, D = policies.means.shape
     if C != len(data.contexts) or D != task.promp.num_params:
         raise run.damaged(

@@ -1,17 +1,33 @@
-"""The run directory: ``config.yaml``, ``metrics.csv``, ``timings.csv``,
-``summary.json``, ``checkpoints/`` and ``plots/``.
+"""The run directory: ``config.yaml``, ``metrics.csv``, ``timings.csv``, ``summary.json``, ``checkpoints/``
+and ``plots/``.
 
 ``metrics.csv`` holds only reproducible values plus ``wall_time_s``; the per-phase timings of every
 iteration go to ``timings.csv`` so that two runs with the same seed differ in no other column.
-Checkpoints are written atomically (temporary file, then rename) after the iteration's metrics row, so a
-run killed at any moment resumes from its last complete iteration and loses at most that one.
+
+What a run directory survives (docs/decisions.md has the whole list):
+
+* **a kill at any moment**: checkpoints are written to a temporary file, flushed to disk (file and
+  folder) and renamed over the previous one, after the iteration's rows; a resumed run drops the rows
+  written after its last checkpoint and a row cut off mid-write, and repeats at most one iteration;
+* **a full disk**: a failed write leaves the previous checkpoint intact and ends the run with one line;
+* **two processes on one directory**: a lock file (``.lock``, ``flock``) lets only one train at a time;
+* **damaged files**: tables, checkpoints and configs are checked when read, and a problem is one line
+  naming the file. Checkpoints load with ``torch.load(weights_only=True)``: tensors, numbers, strings and
+  plain containers only, so a crafted checkpoint cannot run code.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
+import io
 import json
 import os
+import pickle
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +39,7 @@ from vigor.config import Config, read_yaml
 from vigor.errors import UserError
 
 CHECKPOINT = "state.pt"
+LOCK = ".lock"
 
 
 class RunDirectory:
@@ -39,11 +56,33 @@ class RunDirectory:
     def plots(self) -> Path:
         return self.path / "plots"
 
+    def damaged(self, name: str, problem: str) -> UserError:
+        """The one-line error for a damaged or inconsistent file ``name`` of this run."""
+        return UserError(f"{self.path / name}: {problem}")
+
+    def resume_hint(self) -> str:
+        return f"resume with: vigor train --resume {self.path}"
+
+    # ------------------------------------------------------------------ lock
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the run's lock while the block runs; ``UserError`` when another process holds it."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / LOCK, "a") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise UserError(f"{self.path}: another vigor process is running in this directory") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
     # ------------------------------------------------------------------ config
     def write_config(self, config: Config) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
         values = {"vigor_version": __version__, **config.to_dict()}
-        (self.path / "config.yaml").write_text(yaml.safe_dump(values, sort_keys=False))
+        self._write_atomically(self.path / "config.yaml", yaml.safe_dump(values, sort_keys=False).encode())
 
     def read_config_values(self) -> dict[str, Any]:
         """The values of ``config.yaml`` (``vigor.runner.read_run_config`` builds the config)."""
@@ -52,75 +91,135 @@ class RunDirectory:
             raise UserError(f"{file}: not found (is {self.path} a run directory?)")
         return read_yaml(file)
 
-    def damaged(self, name: str, problem: str) -> UserError:
-        """The one-line error for a damaged or inconsistent file ``name`` of this run."""
-        return UserError(f"{self.path / name}: {problem}")
-
     # ------------------------------------------------------------------ tables
+    def read_table(self, name: str) -> tuple[list[str], list[list[str]]]:
+        """Header and rows of the CSV ``name`` (empty when absent); a last row cut off mid-write is
+        dropped, any other damage is a ``UserError``."""
+        file = self.path / name
+        if not file.exists():
+            return [], []
+        try:
+            text = file.read_bytes().decode("utf-8")
+        except (OSError, UnicodeDecodeError) as error:
+            raise self.damaged(name, f"cannot read ({error.__class__.__name__})") from None
+        if text and not text.endswith("\n"):  # the last write was cut off
+            text = text[: text.rfind("\n") + 1]
+        lines = list(csv.reader(io.StringIO(text)))
+        if not lines:
+            return [], []
+        header, rows = lines[0], lines[1:]
+        # every table starts with its integer index (iteration, or epoch for reward learning)
+        if not header or not all(header) or len(set(header)) != len(header):
+            raise self.damaged(name, "damaged header (delete the file to start the table anew)")
+        for number, row in enumerate(rows, start=2):
+            if len(row) != len(header) or not row[0].lstrip("-").isdigit():
+                raise self.damaged(name, f"line {number} is damaged (expected {len(header)} fields)")
+        return header, rows
+
     def append_row(self, name: str, row: dict[str, Any]) -> None:
         """Append ``row`` to the CSV ``name``; the first row fixes the columns, later rows may leave some
         empty (for example evaluation columns on iterations without an evaluation)."""
         file = self.path / name
-        if file.exists():
-            with file.open(newline="") as handle:
-                columns = next(csv.reader(handle))
-            unknown = set(row) - set(columns)
+        header, _ = self.read_table(name)
+        if header:
+            unknown = set(row) - set(header)
             if unknown:
-                raise RuntimeError(f"{file}: new columns {sorted(unknown)} after the header was written")
-        else:
-            columns = list(row)
-        with file.open("a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=columns)
-            if handle.tell() == 0:
-                writer.writeheader()
-            writer.writerow({k: _format(v) for k, v in row.items()})
-            handle.flush()
-            os.fsync(handle.fileno())
+                raise self.damaged(
+                    name, f"has no columns {sorted(unknown)[:3]} (written by another version?)"
+                )
+        columns = header or list(row)
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=columns)
+        if not header:
+            writer.writeheader()
+        writer.writerow({k: _format(v) for k, v in row.items()})
+        try:
+            with file.open("w" if not header else "a", newline="") as handle:
+                handle.write(buffer.getvalue())
+                handle.flush()
+                os.fsync(handle.fileno())
+        except OSError as error:
+            raise self._write_failed(file, error) from None
 
     def truncate_rows(self, name: str, last_iteration: int) -> None:
-        """Drop rows of iterations after ``last_iteration`` (rows written after the last checkpoint)."""
-        file = self.path / name
-        if not file.exists():
+        """Keep the rows up to ``last_iteration`` (drop those written after the last checkpoint)."""
+        header, rows = self.read_table(name)
+        if not header:
+            (self.path / name).unlink(missing_ok=True)
             return
-        with file.open(newline="") as handle:
-            rows = list(csv.reader(handle))
-        kept = [rows[0]] + [r for r in rows[1:] if int(r[0]) <= last_iteration]
-        with file.open("w", newline="") as handle:
-            csv.writer(handle).writerows(kept)
+        kept = [header] + [r for r in rows if int(r[0]) <= last_iteration]
+        buffer = io.StringIO()
+        csv.writer(buffer).writerows(kept)
+        self._write_atomically(self.path / name, buffer.getvalue().encode())
 
     def read_rows(self, name: str = "metrics.csv") -> list[dict[str, str]]:
-        file = self.path / name
-        if not file.exists():
-            return []
-        with file.open(newline="") as handle:
-            return list(csv.DictReader(handle))
+        header, rows = self.read_table(name)
+        return [dict(zip(header, row, strict=True)) for row in rows]
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, state: dict[str, Any]) -> None:
+        """Write ``state`` atomically; on failure the previous checkpoint stays as it was."""
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        target = self.checkpoints / CHECKPOINT
-        temporary = target.with_suffix(".tmp")
-        torch.save(state, temporary)
-        os.replace(temporary, target)
+        self._write_atomically(self.checkpoints / CHECKPOINT, buffer.getbuffer())
 
     def load_checkpoint(self) -> dict[str, Any] | None:
+        """The last checkpoint (None when there is none); only tensors and plain values are loaded."""
         file = self.checkpoints / CHECKPOINT
         if not file.exists():
             return None
         try:
-            return torch.load(file, weights_only=False)
-        except Exception as error:  # a corrupt checkpoint is the user's input here
-            raise UserError(f"{file}: cannot read checkpoint ({error.__class__.__name__})") from None
+            state = torch.load(file, weights_only=True, map_location="cpu")
+        except pickle.UnpicklingError as error:
+            if "weights_only" in str(error) or "Unsupported global" in str(error):
+                problem = "holds objects other than tensors and plain values; refusing to load it"
+                raise UserError(f"{file}: {problem}") from None
+            raise UserError(f"{file}: damaged checkpoint (not a torch checkpoint)") from None
+        except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile, KeyError, AttributeError,
+                TypeError, IndexError, UnicodeDecodeError) as error:  # fmt: skip
+            raise UserError(f"{file}: damaged checkpoint ({error.__class__.__name__})") from None
+        if not isinstance(state, dict):
+            raise UserError(f"{file}: damaged checkpoint (holds a {type(state).__name__}, not a mapping)")
+        return state
 
     # ------------------------------------------------------------------ summary
     def write_summary(self, summary: dict[str, Any]) -> None:
-        (self.path / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self._write_atomically(self.path / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
 
     def read_summary(self) -> dict[str, Any]:
         file = self.path / "summary.json"
         if not file.is_file():
             raise UserError(f"{file}: not found (has the run finished?)")
-        return json.loads(file.read_text())
+        try:
+            return json.loads(file.read_text())
+        except (ValueError, UnicodeDecodeError):
+            raise self.damaged("summary.json", "damaged (not JSON)") from None
+
+    # ------------------------------------------------------------------ writing
+    def _write_atomically(self, target: Path, data: bytes | memoryview) -> None:
+        """Write to a temporary file, flush it and its folder to disk, then rename over ``target``."""
+        temporary = target.with_name(f".{target.name}.tmp")
+        try:
+            with open(temporary, "wb") as handle:
+                handle.write(data)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(temporary, target)
+            folder = os.open(target.parent, os.O_RDONLY)
+            try:
+                os.fsync(folder)
+            finally:
+                os.close(folder)
+        except OSError as error:
+            temporary.unlink(missing_ok=True)
+            raise self._write_failed(target, error) from None
+
+    def _write_failed(self, file: Path, error: OSError) -> UserError:
+        reason = "no space left on device" if error.errno == errno.ENOSPC else (error.strerror or str(error))
+        return UserError(
+            f"{file}: cannot write ({reason}); the last checkpoint is intact, {self.resume_hint()}"
+        )
 
 
 def _format(value: Any) -> Any:

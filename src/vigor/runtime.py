@@ -13,6 +13,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import signal
 import sys
 import time
 from collections import defaultdict
@@ -78,3 +79,58 @@ class PhaseTimer:
             yield
         finally:
             self.seconds[phase] += time.perf_counter() - start
+
+
+# ---------------------------------------------------------------------------------------------- stopping
+#: The signal that asked the running training to stop at its next safe point (0: none).
+_stop_signal = 0
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+def stop_requested() -> int:
+    """The signal number asking for a stop at the next safe point, or 0."""
+    return _stop_signal
+
+
+def _request_stop(number: int, frame: object) -> None:
+    global _stop_signal
+    if _stop_signal:  # asked twice: stop now, without the safe point
+        signal.signal(number, signal.SIG_DFL)
+        signal.raise_signal(number)
+    _stop_signal = number
+
+
+@contextlib.contextmanager
+def stop_at_safe_points() -> Iterator[None]:
+    """While the block runs, SIGTERM (a cluster's notice before its time limit) and SIGINT (Ctrl-C) only
+    set :func:`stop_requested`; the training loops check it at their safe points. A second signal stops at
+    once. Outside the main thread (where handlers cannot be set) nothing changes."""
+    global _stop_signal
+    _stop_signal = 0
+    try:
+        previous = {number: signal.signal(number, _request_stop) for number in STOP_SIGNALS}
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        _stop_signal = 0
+
+
+def available_memory_bytes() -> int | None:
+    """Memory this process can still allocate: ``MemAvailable`` of ``/proc/meminfo`` (Linux), else the
+    physical memory, else None when unknown."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

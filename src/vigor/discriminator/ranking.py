@@ -44,7 +44,7 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.members import EarlyStopping, MemberEnsemble, gather_members
 from vigor.errors import UserError
 from vigor.optim import Adam
-from vigor.runtime import flush_denormals
+from vigor.runtime import flush_denormals, stop_requested
 
 #: Maximum validation samples per block of the all-pairs validation loss (memory only).
 _PAIR_BLOCK = 2048
@@ -170,9 +170,11 @@ class RankingRewardEnsemble(MemberEnsemble):
 
         A fit of the paper's sizes runs for hours on a CPU (BENCHMARKS.md), so it can be interrupted and
         resumed: after an epoch, once ``checkpoint_every_s`` seconds have passed since the last call,
-        ``checkpoint`` receives the fit's whole state (networks, optimiser, early-stopping bookkeeping,
-        data split, generators); passing that dict back as ``resume`` (same data, same ensemble config)
-        continues after that epoch and ends bit-identically to an uninterrupted fit.
+        ``checkpoint`` receives the fit's whole state (networks, optimiser, early-stopping bookkeeping, data
+        split, generators); passing that dict back as ``resume`` (same data, same ensemble config)
+        continues after that epoch and ends bit-identically to an uninterrupted fit. The callback also
+        runs right after an epoch in which a stop was requested (:func:`vigor.runtime.stop_requested`), and
+        may then end the fit by raising.
 
         Args:
             descriptors: ``[N, T, F]`` descriptors of the ranked samples.
@@ -221,7 +223,10 @@ class RankingRewardEnsemble(MemberEnsemble):
                     "best_validation_loss": float(p.best_loss[p.has_best].mean()),
                 })  # fmt: skip
             p.epoch += 1
-            if checkpoint is not None and time.monotonic() - last_saved >= checkpoint_every_s:
+            due = (
+                time.monotonic() - last_saved >= checkpoint_every_s or stop_requested()
+            )  # a signal: save now
+            if checkpoint is not None and due:
                 checkpoint({"progress": p.state_dict(), "order": order.cpu(), "optimizer": opt.state_dict(),
                             "ensemble": self.state_dict(), "num_samples": N})  # fmt: skip
                 last_saved = time.monotonic()

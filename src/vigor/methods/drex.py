@@ -49,13 +49,13 @@ from vigor.demos.split import ExperimentData
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
-from vigor.methods.driver import Method, RunClock
-from vigor.methods.policy_search import component_rollouts, initial_policies
+from vigor.methods.driver import Method, RunClock, interrupted, provenance
+from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
 from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import check_surrogate_samples, update_components
 from vigor.runs import RunDirectory
-from vigor.runtime import PhaseTimer, seed_everything
+from vigor.runtime import PhaseTimer, seed_everything, stop_requested
 from vigor.tasks.base import Task
 
 #: EM's variance floor (scikit-learn's ``reg_covar``): a component fitted to a single demonstration has
@@ -315,7 +315,11 @@ class Drex(Method):
         run.truncate_rows(REWARD_LEARNING_CSV, epochs_kept - 1)
 
         def save_partial(fit_state: dict) -> None:
-            run.save_checkpoint({"reward_fit": fit_state, "elapsed_s": clock()})
+            run.save_checkpoint(
+                {"reward_fit": fit_state, "elapsed_s": clock(), "made_from": provenance(self.config)}
+            )
+            if stop_requested():
+                raise interrupted(run, "during reward learning")
 
         def log_epoch(row: dict[str, float]) -> None:
             run.append_row(REWARD_LEARNING_CSV, {**row, "wall_time_s": clock()})
@@ -325,6 +329,11 @@ class Drex(Method):
         )
         self.reward_learning["wall_time_s"] = clock()
         save()
+
+    def memory_bytes(self) -> int:
+        config, task = self.config, self.task
+        ranked = config.drex.num_samples * task.num_steps * task.num_features * 4
+        return policy_update_bytes(config, task, len(self.data.contexts)) + 4 * ranked
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         self._policies, metrics = drex_iteration(

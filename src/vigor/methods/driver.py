@@ -19,6 +19,7 @@ iterations), ``elapsed_s``, torch's global generator state and ``policies`` (the
 
 from __future__ import annotations
 
+import signal
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
@@ -29,12 +30,12 @@ import torch
 
 from vigor.config import Config
 from vigor.demos.split import ExperimentData
-from vigor.errors import UserError
+from vigor.errors import RunInterrupted, UserError
 from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits, split_summary
 from vigor.plots import plot_learning_curves, plot_policy_paths
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
-from vigor.runtime import PhaseTimer
+from vigor.runtime import PhaseTimer, stop_at_safe_points, stop_requested
 from vigor.tasks import task_spec
 from vigor.tasks.base import Task
 
@@ -134,6 +135,10 @@ class Method(ABC):
         """``(done, total)`` in :attr:`progress_unit` after ``iteration`` completed iterations."""
         return iteration, self.num_iterations
 
+    def memory_bytes(self) -> int:
+        """Estimated peak memory of the run (checked against the machine before it starts)."""
+        return 0
+
     def summary_extras(self) -> dict[str, Any]:
         """Entries the method adds to ``summary.json``."""
         return {}
@@ -153,14 +158,68 @@ def evaluate(method: Method, iteration: int) -> tuple[dict[str, float], dict[str
     )
 
 
+#: Settings a resumed run may change: they do not shape its state (length, evaluation, chunking for speed).
+RESUMABLE_CHANGES = ("iterations", "evaluation.", "discriminator.chunk_size", "data.demos")
+
+
+def provenance(config: Config) -> dict[str, Any]:
+    """What a checkpoint records about the run that made it: task, method and every setting that shapes
+    its state (``config.yaml``'s values except :data:`RESUMABLE_CHANGES`), flattened to ``key: value``."""
+    flat: dict[str, Any] = {}
+
+    def walk(values: dict[str, Any], prefix: str) -> None:
+        for key, value in values.items():
+            if isinstance(value, dict):
+                walk(value, f"{prefix}{key}.")
+            elif not any(f"{prefix}{key}".startswith(skip) for skip in RESUMABLE_CHANGES):
+                flat[f"{prefix}{key}"] = value
+
+    walk(config.to_dict(), "")
+    return flat
+
+
+def check_checkpoint(run: RunDirectory, config: Config, checkpoint: dict[str, Any]) -> None:
+    """Refuse, with one line, a checkpoint made by another run than ``config.yaml`` describes, or one
+    whose rows are missing."""
+    recorded = checkpoint.get("made_from")
+    if not isinstance(recorded, dict):
+        raise run.damaged("checkpoints/state.pt", "records no run it was made from (another vigor version?)")
+    ours = provenance(config)
+    for key in sorted(set(recorded) | set(ours)):
+        if recorded.get(key) != ours.get(key):
+            raise run.damaged(
+                "checkpoints/state.pt",
+                f"was made with {key}={recorded.get(key)!r}, config.yaml says {ours.get(key)!r}",
+            )
+    iteration = checkpoint.get("iteration")
+    if iteration is not None:
+        _, rows = run.read_table("metrics.csv")
+        last = max((int(row[0]) for row in rows), default=-1)
+        if last < iteration - 1:
+            raise run.damaged(
+                "metrics.csv",
+                f"ends at iteration {last}, the checkpoint at {iteration - 1}: rows are missing",
+            )
+
+
 def train(
     method: Method, run: RunDirectory, resume: bool = False, progress: ProgressCallback | None = None
 ) -> dict[str, Any]:
-    """Run ``method`` to the end in ``run`` (module docstring); returns the summary."""
+    """Run ``method`` to the end in ``run`` (module docstring); returns the summary. Holds the run's lock;
+    SIGTERM and SIGINT end it at the next safe point with :class:`~vigor.errors.RunInterrupted`."""
+    with run.lock(), stop_at_safe_points():
+        return _train(method, run, resume, progress)
+
+
+def _train(
+    method: Method, run: RunDirectory, resume: bool, progress: ProgressCallback | None
+) -> dict[str, Any]:
     config = method.config
     method.setup()
     checkpoint = run.load_checkpoint() if resume else None
-    clock = RunClock(checkpoint["elapsed_s"] if checkpoint is not None else 0.0)
+    if checkpoint is not None:
+        check_checkpoint(run, config, checkpoint)
+    clock = RunClock(float(checkpoint["elapsed_s"]) if checkpoint is not None else 0.0)
     iteration = 0
     if checkpoint is not None and "iteration" in checkpoint:
         method.load_state_dict(checkpoint)
@@ -175,6 +234,7 @@ def train(
                 "elapsed_s": clock(),
                 "torch_rng": torch.get_rng_state(),
                 "policies": method.policies().state_dict(),
+                "made_from": provenance(config),
             }
         )
 
@@ -203,6 +263,8 @@ def train(
         save()
         if progress is not None:
             progress(*method.progress(iteration), row)
+        if stop_requested() and not method.finished(iteration):
+            raise interrupted(run, f"after iteration {iteration - 1}")
     if splits is None:  # resumed after the last iteration had already run
         _, splits = evaluate(method, iteration - 1)
     summary = build_summary(config, method.task, method.data, splits, clock())
@@ -212,14 +274,29 @@ def train(
     return summary
 
 
-def final_policies(run: RunDirectory) -> tuple[GaussianMixtures, int]:
-    """The policies of a run's last checkpoint and the index of the iteration that produced them."""
+def interrupted(run: RunDirectory, where: str) -> RunInterrupted:
+    """The exception of a run stopped by a signal at a safe point (its checkpoint is written)."""
+    number = stop_requested()
+    name = signal.Signals(number).name if number else "a signal"
+    return RunInterrupted(
+        f"{run.path}: stopped by {name} {where}, checkpoint written; {run.resume_hint()}", number
+    )
+
+
+def final_policies(run: RunDirectory, config: Config) -> tuple[GaussianMixtures, int]:
+    """The policies of a run's last checkpoint (checked against ``config``) and the index of the iteration
+    that produced them."""
     checkpoint = run.load_checkpoint()
     if checkpoint is None or "policies" not in checkpoint or "iteration" not in checkpoint:
         raise UserError(
             f"{run.checkpoints}: no checkpoint with policies (has the run completed an iteration?)"
         )
-    return GaussianMixtures.from_state_dict(checkpoint["policies"]), int(checkpoint["iteration"]) - 1
+    check_checkpoint(run, config, checkpoint)
+    try:
+        policies = GaussianMixtures.from_state_dict(checkpoint["policies"])
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError):
+        raise run.damaged("checkpoints/state.pt", "damaged policies") from None
+    return policies, int(checkpoint["iteration"]) - 1
 
 
 # ---------------------------------------------------------------------------------------------- results

@@ -50,3 +50,19 @@ def component_rollouts(
         repeated = contexts.float().repeat_interleave(K * samples.shape[2], dim=0)
         descriptors = task.rollout(samples.reshape(-1, D).float(), repeated)
     return samples, descriptors
+
+
+def policy_update_bytes(config: Config, task: Task, num_contexts: int) -> int:
+    """Estimated peak memory of one policy update of every component: the samples (float64), their
+    descriptors (float32), the quadratic surrogate's features and normal equations (float32), with a
+    factor 2 for the temporaries around them."""
+    B, S, D = (
+        num_contexts * config.policy.num_components,
+        config.policy.samples_per_component,
+        task.promp.num_params,
+    )
+    coefficients = D * (D + 3) // 2 + 1
+    samples = B * S * D * 8
+    descriptors = B * S * task.num_steps * task.num_features * 4
+    surrogate = B * S * coefficients * 4 + B * coefficients * coefficients * 4
+    return 2 * (samples + descriptors + surrogate)

@@ -23,7 +23,7 @@ from vigor.demos.split import expert_descriptors
 from vigor.discriminator import DiscriminatorEnsemble
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.methods.driver import Method
-from vigor.methods.policy_search import component_rollouts, initial_policies
+from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
 from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import check_surrogate_samples, update_components
@@ -115,6 +115,12 @@ class Vigor(Method):
             config.discriminator, self.expert.shape[-1], task.num_steps, config.seed
         )
         self.state = VigorState(policies, discriminators, generator)
+
+    def memory_bytes(self) -> int:
+        config, task = self.config, self.task
+        expert = len(self.data.train_contexts) * self.data.expert_trajectories.shape[1]
+        learner = config.discriminator.num_discriminators * expert * task.num_steps * task.num_features * 4
+        return policy_update_bytes(config, task, len(self.data.contexts)) + 2 * learner
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         return vigor_iteration(self.state, self.task, self.expert, self.contexts, self.config, timer)
