@@ -11,8 +11,10 @@ import torch
 from typer.testing import CliRunner
 
 from vigor.cli import app
+from vigor.demos.dataset import load_dataset, save_dataset
 from vigor.demos.original import import_original
 from vigor.errors import UserError
+from vigor.runner import prepare, resolve_config
 from vigor.tasks import get_task
 from vigor.tasks.panda_reacher import TARGET_CENTRES, TARGET_RADIUS, PandaReacher
 from vigor.tasks.panda_reacher.kinematics import NUM_LINK_POINTS, START_POSITION, grasp_target, link_origins
@@ -112,8 +114,12 @@ def test_metrics_on_known_geometry(task):
 
 
 # ------------------------------------------------------------------------------- original data importer
-def _write_original_folder(root, task, num_contexts=101, num_demo_contexts=6, num_demos=10, seed=0):
-    """A folder in the original repository's Panda layout, its derived arrays computed by the task."""
+def _write_original_folder(
+    root, task, num_contexts=101, num_demo_contexts=6, num_demos=10, seed=0, start=START_POSITION
+):
+    """A folder in the original repository's Panda layout, its derived arrays computed by the task with
+    its rollouts starting at ``start``."""
+    task = task.with_start(start)
     folder = root / "promp_fits"
     folder.mkdir(parents=True)
     rng = np.random.default_rng(seed)
@@ -125,7 +131,7 @@ def _write_original_folder(root, task, num_contexts=101, num_demo_contexts=6, nu
     geometric = task.descriptors(joints, demo_contexts).numpy()
     shape = (num_demo_contexts, num_demos, 50)
     np.save(folder / "contexts.npy", contexts.reshape(num_contexts, 2, 3))
-    np.save(folder / "start_position.npy", np.asarray(START_POSITION))
+    np.save(folder / "start_position.npy", np.asarray(start))
     np.savez(folder / "promp_weights.npz", weights)
     np.savez(folder / "joint.npz", joints.reshape(*shape, 6))
     np.savez(folder / "cartesian.npz", cartesian.reshape(*shape, 3))
@@ -151,13 +157,37 @@ def test_import_original_round_trip(tmp_path, task):
     assert (tmp_path / "demos.png").is_file()
 
 
+def test_the_dataset_keeps_the_folders_start_configuration(tmp_path, task):
+    """The original data's start is the task default's unrounded value: a start a few micro-radians off
+    imports, reproduces the stored rollouts to 1e-9 and is the start of every rollout of a run on it."""
+    start = np.asarray(START_POSITION) + np.array([1.3e-6, -4.8e-6, 2e-6, 0.0, -3e-6, 4.1e-6])
+    _write_original_folder(tmp_path, task, num_contexts=12, start=start)
+    dataset = import_original(tmp_path, task)
+    np.testing.assert_array_equal(dataset.start_position, start)
+    stored = np.load(tmp_path / "promp_fits" / "joint.npz")["arr_0"]
+    assert np.abs(dataset.trajectories - stored).max() <= 1e-9
+    file = tmp_path / "panda.npz"
+    save_dataset(dataset, file)
+    np.testing.assert_array_equal(load_dataset(file, task).start_position, start)
+    config = resolve_config("panda-reacher", "vigor", overrides=[f"data.demos={file}"])
+    run_task, data = prepare(config)
+    np.testing.assert_array_equal(run_task.promp.start_position, start)
+    rollout = run_task.trajectories(torch.as_tensor(data.expert_weights[0])).numpy()
+    np.testing.assert_allclose(rollout, data.expert_trajectories[0], rtol=0, atol=1e-12)
+    assert np.abs(rollout - task.trajectories(torch.as_tensor(data.expert_weights[0])).numpy()).max() > 1e-7
+
+
 @pytest.mark.parametrize(
     ("damage", "message"),
     [
         (lambda f: (f / "geometric.npz").unlink(), "geometric.npz: not found"),
         (lambda f: np.savez(f / "joint.npz", np.zeros((6, 10, 50, 7))), "joint.npz: has shape"),
         (lambda f: np.save(f / "contexts.npy", np.zeros((101, 6))), "contexts.npy: has shape"),
-        (lambda f: np.save(f / "start_position.npy", np.zeros(6)), "start configuration"),
+        (
+            lambda f: np.save(f / "start_position.npy", np.zeros(6)),
+            "promp_weights.npz: the task's ProMP rollout",
+        ),
+        (lambda f: np.save(f / "start_position.npy", np.zeros(5)), "start_position.npy: has shape"),
         (
             lambda f: np.savez(f / "cartesian.npz", np.load(f / "cartesian.npz")["arr_0"] + 1e-3),
             "cartesian.npz: differs from the project's grasp-target path",

@@ -85,6 +85,8 @@ def prepare(config: Config) -> tuple[Task, ExperimentData]:
     """The task and the run's data (train/test split of the demonstrations) of a resolved config."""
     task = get_task(config.task, config.descriptor)
     dataset = load_demos(config.data.demos, task)
+    if dataset.start_position is not None:  # the dataset's rollouts start from its own configuration
+        task = task.with_start(dataset.start_position)
     source = "built-in demonstrations" if config.data.demos == "builtin" else config.data.demos
     return task, split_data(config, task, dataset, source)
 

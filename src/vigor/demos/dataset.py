@@ -43,8 +43,8 @@ from vigor.tasks.original_format import LOAD_ERRORS
 FORMAT_VERSION = 1
 
 _REQUIRED_KEYS = ("task", "contexts", "demo_context_ids", "trajectories", "source", "format_version")
-_OPTIONAL_KEYS = ("weights", "descriptors")
-_FLOAT_KEYS = ("contexts", "trajectories", "weights", "descriptors")
+_OPTIONAL_KEYS = ("weights", "descriptors", "start_position")
+_FLOAT_KEYS = ("contexts", "trajectories", "weights", "descriptors", "start_position")
 _STRING_KEYS = ("task", "source")
 
 
@@ -62,6 +62,8 @@ class DemoDataset:
             :func:`compute_descriptors`).
         source: provenance text.
         format_version: file layout version (:data:`FORMAT_VERSION`).
+        start_position: ``[dof]`` the start of the ProMP rollouts the demonstrations were made with, or
+            ``None`` for the task's default (runs on the dataset roll out from it).
     """
 
     task: str
@@ -72,6 +74,7 @@ class DemoDataset:
     descriptors: np.ndarray | None
     source: str
     format_version: int = FORMAT_VERSION
+    start_position: np.ndarray | None = None
 
     @property
     def demo_contexts(self) -> np.ndarray:
@@ -187,6 +190,9 @@ def load_dataset(path: str | Path, task: Task | None = None) -> DemoDataset:
         descriptors=_float_array(raw["descriptors"], "descriptors", where) if "descriptors" in raw else None,
         source=strings["source"],
         format_version=int(version),
+        start_position=_float_array(raw["start_position"], "start_position", where)
+        if "start_position" in raw
+        else None,
     )
     if task is None:
         task = _task_named(dataset.task, where)
@@ -266,6 +272,8 @@ def validate_dataset(
     if dataset.descriptors is not None:
         features = task.num_features if check_descriptor_features else "F"
         shapes.check("descriptors", dataset.descriptors, ["C_demo", "N", task.num_steps, features])
+    if dataset.start_position is not None:
+        shapes.check("start_position", dataset.start_position, [task.promp.num_dof])
 
     if len(dataset.contexts) == 0:
         raise UserError(f"{path}: contexts is empty")

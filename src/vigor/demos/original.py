@@ -58,6 +58,9 @@ def import_original(directory: str | Path, task: Task, source: str = "promp") ->
         weights=imported.weights,
         descriptors=compute_descriptors(task, imported.trajectories, imported.contexts[ids]),
         source=f"original VIGOR data ({imported.folder.name}) from {directory.resolve()}",
+        start_position=imported.start_position,
     )
+    if imported.start_position is not None:
+        task = task.with_start(imported.start_position)
     validate_dataset(dataset, task, str(directory))
     return dataset

@@ -17,6 +17,8 @@ from the specs; nothing in ``vigor.tasks`` imports the demos, methods or CLI lay
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -123,6 +125,16 @@ class Task(ABC):
         """Descriptors ``[N, T, F]`` of ProMP parameters ``[N, D]`` in contexts ``[N, c]``."""
         return self.descriptors(self.trajectories(weights), contexts)
 
+    def with_start(self, start: ArrayLike) -> Task:
+        """A copy of this task whose ProMP rollouts start at ``start [dof]`` (a dataset's own start
+        configuration, e.g. the original Panda data's)."""
+        start = tuple(float(value) for value in np.asarray(start, dtype=np.float64).reshape(-1))
+        if len(start) != self.promp.num_dof:
+            raise ValueError(f"start must have {self.promp.num_dof} entries, got {len(start)}")
+        moved = copy.copy(self)
+        moved.promp = dataclasses.replace(self.promp, start=start)
+        return moved
+
     def validate_contexts(self, contexts: np.ndarray) -> None:
         """Raise ``ValueError`` when contexts are not ``[n, c]`` finite values."""
         if contexts.ndim != 2 or contexts.shape[1] != self.context_dim:
@@ -170,12 +182,14 @@ class ImportedDemonstrations:
         contexts: ``[C_all, c]``; the first ``C_demo`` have the demonstrations.
         trajectories: ``[C_demo, N, T, dof]``; weights: ``[C_demo, N, D]``.
         folder: the folder the arrays came from (named in the dataset's provenance).
+        start_position: ``[dof]`` the start the data's ProMP rollouts use, when the folder stores one.
     """
 
     contexts: np.ndarray
     trajectories: np.ndarray
     weights: np.ndarray
     folder: Path
+    start_position: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -26,16 +26,12 @@ from vigor.tasks.panda_reacher.task import PandaReacher
 
 def import_panda(directory: Path, task: PandaReacher, source: str) -> ImportedDemonstrations:
     """The Panda ``promp_fits/`` folder: weights checked against the stored joint rollouts, grasp-target
-    paths and geometric descriptors; the stored start configuration must be the task's."""
+    paths and geometric descriptors. The rollouts start from the folder's own start configuration (the
+    task's default is its 5-digit rounding), which the dataset keeps."""
     folder = directory / "promp_fits"
     steps, dof = task.num_steps, task.promp.num_dof
-    start_file = folder / "start_position.npy"
-    start = read_array(start_file, [dof])
-    if not np.allclose(start, task.promp.start_position, rtol=0.0, atol=1e-9):
-        raise UserError(
-            f"{start_file}: start configuration {np.round(start, 5).tolist()} differs from the task's "
-            f"{np.round(task.promp.start_position, 5).tolist()}"
-        )
+    start = read_array(folder / "start_position.npy", [dof])
+    task = task.with_start(start)
     weights_file = folder / "promp_weights.npz"
     weights = read_array(weights_file, ["C_demo", "N", task.promp.num_params])
     C, N = weights.shape[:2]
@@ -62,12 +58,12 @@ def import_panda(directory: Path, task: PandaReacher, source: str) -> ImportedDe
     geometric = read_array(geometric_file, [C, N, steps, 4])
     demo_contexts = np.repeat(contexts[:C], N, axis=0)
     check_derived(
-        type(task)("geometric").descriptors(flat, demo_contexts).numpy(),
+        type(task)("geometric").with_start(start).descriptors(flat, demo_contexts).numpy(),
         geometric.reshape(C * N, steps, 4),
         geometric_file,
         "geometric descriptors of the rollouts in the first contexts",
     )
-    return ImportedDemonstrations(contexts, trajectories, weights, folder)
+    return ImportedDemonstrations(contexts, trajectories, weights, folder, start_position=start)
 
 
 IMPORTER = OriginalImporter(sources=("promp",), load=import_panda)
