@@ -46,7 +46,7 @@ METHOD_NAMES = "|".join(METHODS)
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
 app.add_typer(demos_app, name="demos")
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # a note is one line, however long
 
 
 def user_errors(command):

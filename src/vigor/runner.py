@@ -106,9 +106,10 @@ def train(
     task, data = prepare(config)
     method = method_class(config.method)(config, task, data)
     check_memory(method)
-    if not resume:
-        run.write_config(config)
-    return run_method(method, run, resume=resume, progress=progress)
+    with run.lock():
+        if not resume:
+            run.write_config(config)
+        return run_method(method, run, resume=resume, progress=progress)
 
 
 def check_memory(method: Method, fraction: float = 0.8) -> None:

@@ -40,6 +40,7 @@ from vigor.errors import UserError
 
 CHECKPOINT = "state.pt"
 LOCK = ".lock"
+_HELD_LOCKS: set[str] = set()  #: run directories whose lock this process holds
 
 
 class RunDirectory:
@@ -66,16 +67,23 @@ class RunDirectory:
     # ------------------------------------------------------------------ lock
     @contextmanager
     def lock(self) -> Iterator[None]:
-        """Hold the run's lock while the block runs; ``UserError`` when another process holds it."""
+        """Hold the run's lock while the block runs (re-entrant within a process); ``UserError`` when
+        another process holds it."""
         self.path.mkdir(parents=True, exist_ok=True)
+        key = str(self.path.resolve())
+        if key in _HELD_LOCKS:
+            yield
+            return
         with open(self.path / LOCK, "a") as handle:
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 raise UserError(f"{self.path}: another vigor process is running in this directory") from None
+            _HELD_LOCKS.add(key)
             try:
                 yield
             finally:
+                _HELD_LOCKS.discard(key)
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
     # ------------------------------------------------------------------ config

@@ -27,8 +27,10 @@ problem, which the CLI prints without a traceback.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -202,29 +204,71 @@ def load_dataset(path: str | Path, task: Task | None = None) -> DemoDataset:
     return dataset
 
 
+#: Largest number of elements of any one array of a dataset (float64: 2 GB) and of a text entry.
+MAX_ELEMENTS = 250_000_000
+MAX_TEXT = 100_000
+_KEYS = frozenset(_REQUIRED_KEYS + _OPTIONAL_KEYS)
+
+
 def _read_npz(path: Path, where: str) -> dict[str, np.ndarray]:
-    """All arrays of an npz archive, read eagerly so that corrupt members fail here, not later."""
+    """All arrays of an npz archive. Every member is checked before it is decompressed or allocated: its
+    name (a known key), its ``.npy`` header (dtype, shape), and the size that shape needs against the size
+    the archive declares for the member and a bound per key; only then is it read."""
     invalid = f"{where}: not a valid .npz file (truncated or wrong format)"
     try:
-        archive = np.load(path, allow_pickle=False)
-    except LOAD_ERRORS:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        if path.is_file() and path.read_bytes()[:6] == b"\x93NUMPY":
+            raise UserError(f"{where}: not a valid .npz file (it holds a single .npy array)") from None
         raise UserError(invalid) from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        # np.load happily reads a plain .npy file whatever its name.
-        raise UserError(f"{where}: not a valid .npz file (it holds a single .npy array)")
     arrays: dict[str, np.ndarray] = {}
     with archive:
-        for key in archive.files:
+        for info in archive.infolist():
+            key = info.filename.removesuffix(".npy")
+            if key not in _KEYS or not info.filename.endswith(".npy"):
+                known = ", ".join(_REQUIRED_KEYS + _OPTIONAL_KEYS)
+                raise UserError(f"{where}: unknown key {key!r} (a dataset has {known})")
+            if key in arrays:
+                raise UserError(f"{where}: key {key!r} appears twice")
             try:
-                arrays[key] = archive[key]
+                with archive.open(info) as member:
+                    _check_header(member, info.file_size, key, where)
+                with archive.open(info) as member:
+                    arrays[key] = np.lib.format.read_array(member, allow_pickle=False)
+            except UserError:
+                raise
             except ValueError as error:
-                if "Object arrays" in str(error):
+                if "Object arrays" in str(error) or "allow_pickle" in str(error):
                     message = f"{where}: {key} holds pickled Python objects, which are not allowed"
                     raise UserError(message) from None
                 raise UserError(invalid) from None
-            except LOAD_ERRORS:
+            except (*LOAD_ERRORS, NotImplementedError, RuntimeError):
                 raise UserError(invalid) from None
     return arrays
+
+
+def _check_header(member, declared_size: int, key: str, where: str) -> None:
+    """Refuse a member whose ``.npy`` header is damaged or describes an array of Python objects, one larger
+    than :data:`MAX_ELEMENTS` or larger than the member itself (dtypes are checked per key afterwards)."""
+    try:
+        version = np.lib.format.read_magic(member)
+        read = (
+            np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        )
+        header = read(member, max_header_size=10_000)
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as error:
+        raise UserError(f"{where}: {key} is not a .npy array ({error.__class__.__name__})") from None
+    shape, _, dtype = header
+    if dtype.hasobject:
+        raise UserError(f"{where}: {key} holds pickled Python objects, which are not allowed")
+    count = math.prod(shape)
+    bound = MAX_TEXT if dtype.kind == "U" else MAX_ELEMENTS
+    if count > bound or (dtype.kind == "U" and dtype.itemsize > 4 * MAX_TEXT):
+        raise UserError(f"{where}: {key} claims shape {list(shape)}, more than a dataset may hold")
+    if count * dtype.itemsize > declared_size:
+        raise UserError(
+            f"{where}: {key} claims shape {list(shape)}, more data than the file holds (truncated?)"
+        )
 
 
 def _task_named(name: str, where: str) -> Task:

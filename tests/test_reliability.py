@@ -1,0 +1,252 @@
+"""What a run directory survives: crafted checkpoints, signals, a full disk, concurrent starts, damaged
+tables and mismatched files; and datasets checked before they are unpacked."""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from vigor.cli import app
+from vigor.demos.dataset import load_dataset
+from vigor.errors import UserError
+from vigor.runner import resolve_config, train
+from vigor.runs import RunDirectory
+
+SMALL = [
+    "policy.samples_per_component=400", "evaluation.samples_per_component=10", "data.num_train_contexts=3",
+    "data.num_test_contexts=2", "policy.num_components=2", "discriminator.num_discriminators=2",
+    "discriminator.max_epochs=5",
+]  # fmt: skip
+SET = [item for assignment in SMALL for item in ("--set", assignment)]
+
+
+def vigor(*args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "vigor.cli", *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )  # fmt: skip
+
+
+def one_line(text: str) -> str:
+    lines = [line for line in text.splitlines() if line.strip() and "━" not in line]
+    assert len(lines) == 1, text
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "done"
+    train(resolve_config("planar-reacher", "vigor", overrides=SMALL, iterations=2), out)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ checkpoints
+class _Payload:
+    """Unpickling this runs a shell command (the attack a weights_only load refuses)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("command", ["evaluate", "resume"])
+def test_a_crafted_checkpoint_is_refused_and_its_code_never_runs(tmp_path, finished_run, command):
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    marker = tmp_path / "pwned"
+    state = torch.load(run / "checkpoints" / "state.pt", weights_only=True)
+    state["generator"] = _Payload(marker)
+    torch.save(state, run / "checkpoints" / "state.pt")  # pickles the payload's os.system call
+    args = ["evaluate", str(run)] if command == "evaluate" else ["train", "--resume", str(run)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert "state.pt" in one_line(result.output)
+    assert not marker.exists()
+
+
+def test_checkpoint_of_another_run_is_refused(tmp_path, finished_run):
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    config = (run / "config.yaml").read_text().replace("num_components: 2", "num_components: 3")
+    (run / "config.yaml").write_text(config)
+    for args in (["evaluate", str(run)], ["plot", str(run)], ["train", "--resume", str(run)]):
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2
+        assert "policy.num_components=2, config.yaml says 3" in one_line(result.output)
+
+
+# ------------------------------------------------------------------------------------------ tables
+@pytest.mark.parametrize(
+    ("damage", "outcome"),
+    [
+        (lambda text: text + "2,0.51,0.6", "resumes"),  # a row cut off mid-write after the checkpoint
+        (lambda text: text[: text.rindex("\n", 0, -1) + 20], "missing"),  # a checkpointed row cut
+        (lambda text: text[:30], "missing"),  # cut inside the header
+        (lambda text: "", "missing"),  # emptied
+        (lambda text: text.replace(",", ";", 40), "damaged"),  # a mangled header
+    ],
+)
+def test_damaged_metrics_are_repaired_or_refused_in_one_line(tmp_path, finished_run, damage, outcome):
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    (run / "summary.json").unlink()
+    metrics = run / "metrics.csv"
+    metrics.write_text(damage(metrics.read_text()))
+    result = CliRunner().invoke(app, ["train", "--resume", str(run)])
+    if outcome == "resumes":
+        assert result.exit_code == 0, result.output
+        assert len(RunDirectory(run).read_rows()) == 2 and (run / "summary.json").is_file()
+    else:
+        assert result.exit_code == 2
+        assert "metrics.csv" in one_line(result.output) and outcome in result.output
+
+
+def test_resume_without_a_checkpoint_says_so(tmp_path):
+    config = resolve_config("planar-reacher", "vigor", overrides=SMALL, iterations=1)
+    RunDirectory(tmp_path / "run").write_config(config)
+    result = CliRunner().invoke(app, ["train", "--resume", str(tmp_path / "run")])
+    assert result.exit_code == 0, result.output
+    assert "has no checkpoint yet" in result.output
+
+
+# ------------------------------------------------------------------------------------------ signals
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_at_a_safe_point_and_the_run_resumes(tmp_path, number):
+    out = tmp_path / "run"
+    process = vigor("train", "planar-reacher", "--iterations", "40", "--out", str(out), *SET, cwd=tmp_path)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(RunDirectory(out).read_rows()) < 2:
+        time.sleep(0.2)
+    process.send_signal(number)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 128 + number, stderr
+    line = one_line(stderr)
+    assert line.startswith("stopped:") and signal.Signals(number).name in line
+    assert f"vigor train --resume {out}" in line
+    run = RunDirectory(out)
+    rows, checkpoint = run.read_rows(), run.load_checkpoint()
+    assert 2 <= len(rows) < 40 and checkpoint["iteration"] == len(rows)  # rows and checkpoint agree
+    resumed = vigor("train", "--resume", str(out), cwd=tmp_path)
+    _, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr
+    assert [int(r["iteration"]) for r in run.read_rows()] == list(range(40))
+
+
+# ------------------------------------------------------------------------------------------ disk, locks
+def test_a_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    config = resolve_config("planar-reacher", "vigor", overrides=SMALL, iterations=4)
+    out = tmp_path / "run"
+    calls = {"checkpoints": 0}
+
+    class FullDisk:
+        """A file whose writes stop after 100 bytes with ENOSPC, as on a full disk."""
+
+        def __init__(self, handle) -> None:
+            self.handle = handle
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc) -> None:
+            self.handle.close()
+
+        def write(self, data) -> int:
+            self.handle.write(bytes(data)[:100])
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    def open_on_full_disk(file, mode="r", *args, **kwargs):
+        handle = open(file, mode, *args, **kwargs)
+        if str(file).endswith(".state.pt.tmp"):
+            calls["checkpoints"] += 1
+            if calls["checkpoints"] == 3:  # the third checkpoint finds the disk full
+                return FullDisk(handle)
+        return handle
+
+    monkeypatch.setattr("vigor.runs.open", open_on_full_disk, raising=False)
+    with pytest.raises(UserError) as error:
+        train(config, out)
+    assert "no space left on device" in str(error.value) and "\n" not in str(error.value)
+    monkeypatch.undo()
+    assert RunDirectory(out).load_checkpoint()["iteration"] == 2  # the previous checkpoint, intact
+    result = CliRunner().invoke(app, ["train", "--resume", str(out)])
+    assert result.exit_code == 0, result.output
+    assert [int(r["iteration"]) for r in RunDirectory(out).read_rows()] == [0, 1, 2, 3]
+
+
+def test_writes_report_enospc_in_one_line(tmp_path, monkeypatch):
+    run = RunDirectory(tmp_path)
+
+    def no_space(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", no_space)
+    for write in (
+        lambda: run.save_checkpoint({"x": 1}),
+        lambda: run.append_row("metrics.csv", {"iteration": 0}),
+    ):
+        with pytest.raises(UserError, match="no space left on device") as error:
+            write()
+        assert "\n" not in str(error.value) and "resume" in str(error.value)
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left behind
+
+
+def test_two_runs_on_one_directory_the_second_refuses(tmp_path):
+    args = ("train", "planar-reacher", "--iterations", "3", "--out", str(tmp_path / "run"), *SET)
+    first, second = vigor(*args, cwd=tmp_path), vigor(*args, cwd=tmp_path)
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in (first, second)]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 2], results
+    refused = next(err for code, err in results if code == 2)
+    assert "another vigor process" in one_line(refused) or "already holds a run" in one_line(refused)
+    rows = RunDirectory(tmp_path / "run").read_rows()
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+
+
+# ------------------------------------------------------------------------------------------ datasets
+def _npz_with(path: Path, members: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    return path
+
+
+def _npy_header(shape: tuple[int, ...], dtype: str = "<f8") -> bytes:
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buffer, {"descr": dtype, "fortran_order": False, "shape": shape})
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        ({"contexts.npy": _npy_header((10**13,)) + b"\0" * 64}, "more than a dataset may hold"),
+        ({"contexts.npy": _npy_header((1000, 4)) + b"\0" * 64}, "more data than the file holds"),
+        ({"contexts.npy": b"just some bytes, not an array"}, "contexts is not a .npy array"),
+        ({"payload.npy": b"\0" * 10}, "unknown key 'payload'"),
+        ({"contexts.npy": _npy_header((3,), "|O") + b"\0" * 64}, "pickled Python objects"),
+    ],
+)
+def test_dataset_members_are_checked_before_they_are_read(tmp_path, members, message):
+    with pytest.raises(UserError, match=message) as error:
+        load_dataset(_npz_with(tmp_path / "bad.npz", members))
+    assert "\n" not in str(error.value)
+
+
+def test_summary_is_written_atomically(finished_run):
+    assert json.loads((finished_run / "summary.json").read_text())["iterations"] == 2
+    assert not list(finished_run.glob(".*.tmp"))
