@@ -23,3 +23,18 @@ def human_planar() -> Path:
     if not HUMAN_PLANAR.is_dir():
         pytest.skip(f"human planar data not found at {HUMAN_PLANAR} (../shared is absent)")
     return HUMAN_PLANAR
+
+
+_FUZZ_COUNTS: dict[str, int] = {}
+
+
+@pytest.fixture(scope="session")
+def fuzz_counts() -> dict[str, int]:
+    """Cases generated per fuzz target (reported at the end of the session)."""
+    return _FUZZ_COUNTS
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if _FUZZ_COUNTS:
+        cases = ", ".join(f"{name}: {count}" for name, count in _FUZZ_COUNTS.items())
+        terminalreporter.write_line(f"fuzz cases generated: {cases}")
