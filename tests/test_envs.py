@@ -1,0 +1,197 @@
+"""The gymnasium environments (vigor.envs): registration, both env checkers, contexts through reset
+options, frame stacking, the target encoding, the batched vector environment against the single one, and
+that the rest of vigor never imports gymnasium."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import vigor.envs
+from vigor.demos import load_demos
+from vigor.envs import ENVIRONMENTS, FrameStack, VigorEnv, VigorVecEnv
+from vigor.tasks import get_task
+
+TASK_OPTIONS = [
+    ("vigor/PlanarReacher-v0", {}),
+    ("vigor/PlanarReacher-v0", {"frame_stack": 3, "target_encoding": True, "dtype": np.float64}),
+    ("vigor/PlanarReacher-v0", {"descriptor": "linkwise", "normalize_actions": True}),
+    ("vigor/PandaReacher-v0", {}),
+    ("vigor/PandaReacher-v0", {"frame_stack": 2, "target_encoding": True}),
+    ("vigor/BoxPusher-v0", {}),
+    ("vigor/BoxPusher-v0", {"frame_stack": 5, "dtype": np.float64}),
+    ("vigor/BoxPusher-v0", {"online": True}),
+]
+
+
+def _demo(task_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """One built-in demonstration's planned trajectory ``[T, dof]`` and its context ``[c]``."""
+    task = get_task(task_name)
+    dataset = load_demos("builtin", task)
+    return task.trajectories(dataset.weights[0, :1]).numpy()[0], dataset.demo_contexts[0]
+
+
+@pytest.mark.parametrize(("env_id", "options"), TASK_OPTIONS)
+def test_every_environment_passes_both_env_checkers(env_id, options):
+    env = gymnasium.make(env_id, **options)
+    with warnings.catch_warnings():
+        # both checkers advise bounded observations and [-1, 1] actions: advice, not failures
+        warnings.simplefilter("ignore", UserWarning)
+        gymnasium_check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(VigorEnv(ENVIRONMENTS[env_id][1], **options), warn=False)
+    observation, info = env.reset(seed=3)
+    assert env.observation_space.contains(observation) and observation.dtype == env.observation_space.dtype
+    assert info["context"].shape == (env.unwrapped.task.context_dim,)
+
+
+def test_make_after_import_and_episode_contract():
+    env = gymnasium.make("vigor/PlanarReacher-v0")
+    assert isinstance(env.unwrapped, vigor.envs.PlanarReacherEnv)
+    env.reset(seed=0)
+    steps, terminated, reward = 0, False, None
+    while not terminated:
+        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        steps += 1
+        assert not truncated
+        assert isinstance(reward, float)
+        if not terminated:
+            assert reward == 0.0 and info == {}
+    assert steps == 30
+    assert reward == -info["metrics"]["distance_to_boundary"]
+    assert set(info) >= {"metrics", "is_success", "context", "trajectory"}
+    assert info["trajectory"].shape == (30, 5)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+
+
+def test_step_before_reset_and_bad_options_are_refused():
+    env = VigorEnv("planar-reacher")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(5, dtype=np.float32))
+    with pytest.raises(ValueError, match="context"):
+        env.reset(options={"context": np.zeros(3)})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"target": np.zeros(4)})
+    for bad in ({"frame_stack": 0}, {"frame_stack": 6}, {"online": True}, {"dtype": np.int64}):
+        with pytest.raises(ValueError):
+            VigorEnv("planar-reacher", **bad)
+
+
+def test_context_through_reset_options_and_from_a_given_set():
+    task = get_task("planar-reacher")
+    context = np.array([0.3, 2.0, 1.0, -2.0])
+    env = VigorEnv("planar-reacher", dtype=np.float64)
+    observation, info = env.reset(options={"context": context})
+    np.testing.assert_array_equal(info["context"], context)
+    start = task.promp.start_position[None, None]
+    expected = task.descriptors(start, context[None])[0, 0].numpy()  # the start configuration's features
+    np.testing.assert_allclose(observation[:4], expected, atol=1e-12)
+    assert observation[4] == 0.0  # t / T
+    contexts = task.sample_contexts(3, np.random.default_rng(0))
+    fixed = VigorEnv("planar-reacher", contexts=contexts)
+    drawn = {tuple(fixed.reset(seed=seed)[1]["context"]) for seed in range(20)}
+    assert drawn <= {tuple(row) for row in contexts} and len(drawn) > 1
+    # the task's sampler otherwise; the Box Pusher's draws cover both sides of its balanced blocks
+    box = VigorEnv("box-pusher")
+    sides = {np.sign(box.reset(seed=seed)[1]["context"][1]) for seed in range(20)}
+    assert sides == {-1.0, 1.0}
+
+
+@pytest.mark.parametrize("frames", [1, 2, 5])
+def test_frame_stacking_keeps_the_last_frames(frames):
+    single = VigorEnv("panda-reacher", dtype=np.float64)
+    stacked = VigorEnv("panda-reacher", dtype=np.float64, frame_stack=frames)
+    assert stacked.observation_space.shape == (frames * single.observation_space.shape[0],)
+    context = get_task("panda-reacher").sample_contexts(1, np.random.default_rng(1))[0]
+    history = [single.reset(options={"context": context})[0]]
+    observation, _ = stacked.reset(options={"context": context})
+    np.testing.assert_array_equal(observation, np.tile(history[0], frames))
+    rng = np.random.default_rng(2)
+    for _ in range(7):
+        action = rng.uniform(-0.1, 0.1, 6)
+        history.append(single.step(action)[0])
+        observation = stacked.step(action)[0]
+    padded = [history[0]] * frames + history
+    np.testing.assert_array_equal(observation, np.concatenate(padded[-frames:]))
+    stack = FrameStack(3, 2, 4)
+    assert stack.reset(np.ones((2, 4))).shape == (2, 12)
+
+
+def test_target_encoding_follows_the_last_target_reached():
+    trajectory, context = _demo("planar-reacher")
+    task = get_task("planar-reacher")
+    env = VigorEnv("planar-reacher", target_encoding=True, dtype=np.float64)
+    observation, _ = env.reset(options={"context": context})
+    encodings = [observation[-3:]]
+    for action in env.batch.actions_of(trajectory[None])[0]:
+        encodings.append(env.step(action)[0][-3:])
+    distances = task.target_distances(trajectory[None], context[None])[0].numpy()  # [T, 2]
+    inside = distances <= task.target_radius
+    last = 0
+    for t in range(30):
+        last = 2 if inside[t, 1] else 1 if inside[t, 0] else last
+        np.testing.assert_array_equal(encodings[t + 1], np.eye(3)[last])
+    assert inside[:, 0].any() and np.argmax(encodings[-1]) == 2  # a demonstration visits both targets
+
+
+@pytest.mark.parametrize(
+    ("task_name", "options"),
+    [("planar-reacher", {}), ("panda-reacher", {"frame_stack": 2, "target_encoding": True})],
+)
+def test_vector_env_matches_single_envs(task_name, options):
+    task = get_task(task_name)
+    N = 3
+    contexts = task.sample_contexts(N, np.random.default_rng(4))
+    vec = VigorVecEnv(task_name, N, seed=10, dtype=np.float64, **options)
+    vec.set_options([{"context": context} for context in contexts])
+    singles = [VigorEnv(task_name, dtype=np.float64, **options) for _ in range(N)]
+    expected = np.stack(
+        [env.reset(options={"context": c})[0] for env, c in zip(singles, contexts, strict=True)]
+    )
+    # equal up to rounding: torch's vectorised kernels round the last bit by batch size
+    np.testing.assert_allclose(vec.reset(), expected, rtol=0, atol=1e-12)
+    rng = np.random.default_rng(5)
+    for t in range(task.num_steps):
+        actions = rng.uniform(-0.2, 0.2, (N, task.promp.num_dof))
+        observations, rewards, dones, infos = vec.step(actions)
+        results = [env.step(a) for env, a in zip(singles, actions, strict=True)]
+        last = t == task.num_steps - 1
+        assert dones.tolist() == [last] * N and rewards.dtype == np.float32
+        np.testing.assert_allclose(rewards, [r[1] for r in results], rtol=1e-6)
+        single_observations = np.stack([r[0] for r in results])
+        if not last:
+            np.testing.assert_allclose(observations, single_observations, rtol=0, atol=1e-12)
+            continue
+        for info, result in zip(infos, results, strict=True):
+            np.testing.assert_allclose(info["terminal_observation"], result[0], rtol=0, atol=1e-12)
+            assert info["metrics"] == pytest.approx(result[4]["metrics"], abs=1e-12)
+            assert not info["TimeLimit.truncated"]
+    # the given contexts drew nothing: the automatic reset makes episode i's first draw, the one of a
+    # single env reset with seed 10 + i
+    for i, info in enumerate(vec.reset_infos):
+        _, first = VigorEnv(task_name, **options).reset(seed=10 + i)
+        np.testing.assert_array_equal(info["context"], first["context"])
+
+
+def test_vector_env_serves_stable_baselines3_ppo():
+    vec = VigorVecEnv("planar-reacher", 4, seed=0, normalize_actions=True)
+    assert vec.get_attr("render_mode") == [None] * 4 and vec.env_is_wrapped(gymnasium.Wrapper) == [False] * 4
+    model = PPO("MlpPolicy", vec, n_steps=30, batch_size=60, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=240)
+    assert model.num_timesteps == 240
+
+
+def test_core_of_vigor_never_imports_gymnasium():
+    code = (
+        "import sys, vigor.cli, vigor.runner, vigor.methods, vigor.tasks, vigor.demos; "
+        "assert not {'gymnasium', 'stable_baselines3', 'imitation'} & set(sys.modules), 'imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
