@@ -1,6 +1,7 @@
-"""Gymnasium environments of the tasks and a batched Stable-Baselines3 vector environment of them (for the
-state-action baselines). Needs the ``baselines`` extra (gymnasium, Stable-Baselines3); the rest of
-``vigor`` never imports this package.
+"""Gymnasium environments of the tasks, a batched Stable-Baselines3 vector environment of them, and expert
+transitions from demonstrations (for the state-action baselines). Needs the ``baselines`` extra
+(gymnasium, Stable-Baselines3; ``imitation`` only for :meth:`ExpertTransitions.to_imitation`); the rest
+of ``vigor`` never imports this package.
 
 Importing it registers ``vigor/PlanarReacher-v0``, ``vigor/PandaReacher-v0`` and ``vigor/BoxPusher-v0``
 with gymnasium (``gymnasium.make("vigor/PlanarReacher-v0", frame_stack=2)``). The actions, observations
@@ -20,6 +21,12 @@ from vigor.envs.episodes import (
     make_episodes,
 )
 from vigor.envs.gym_env import BoxPusherEnv, PandaReacherEnv, PlanarReacherEnv, VigorEnv
+from vigor.envs.transitions import (
+    ExpertTransitions,
+    demonstration_transitions,
+    experiment_transitions,
+    replay_transitions,
+)
 from vigor.envs.vec_env import VigorVecEnv
 
 #: Gymnasium id -> (entry point, task name).
@@ -47,13 +54,17 @@ __all__ = [
     "BoxPusherEpisodes",
     "EnvBatch",
     "Episodes",
+    "ExpertTransitions",
     "FrameStack",
     "PandaReacherEnv",
     "PlanarReacherEnv",
     "ReacherEpisodes",
     "VigorEnv",
     "VigorVecEnv",
+    "demonstration_transitions",
     "draw_context",
+    "experiment_transitions",
     "make_episodes",
     "register_environments",
+    "replay_transitions",
 ]

@@ -1,0 +1,137 @@
+"""Expert transitions: demonstrations replayed through the environments.
+
+A demonstration's actions are the finite differences of its planned trajectory (the ProMP rollout of its
+weights, or the demonstrated trajectory itself with ``data.demonstrations=raw``, as the run's split gives
+them); stepping the environment with them rebuilds the trajectory and yields the observations. The result
+is plain arrays; :meth:`ExpertTransitions.to_imitation` turns it into ``imitation``'s ``Transitions`` (the
+only place that needs ``imitation``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vigor.config import Config
+from vigor.demos.dataset import DemoDataset
+from vigor.demos.split import ExperimentData, split_data
+from vigor.envs.batch import EnvBatch
+from vigor.tasks.base import Task
+
+
+@dataclass
+class ExpertTransitions:
+    """``M`` replayed episodes of ``T`` steps as ``M T`` transitions, episode-major.
+
+    Attributes:
+        obs: ``[M T, k F]`` the observation before each action; next_obs: ``[M T, k F]`` the one after.
+        acts: ``[M T, A]`` the actions.
+        dones: ``[M T]`` true at the last step of each episode.
+        episodes: ``[M T]`` the episode (demonstration) index of each transition.
+        contexts: ``[M, c]`` the episodes' contexts.
+        metrics: the task's metrics of the replayed episodes, each ``[M]``.
+        trajectories: ``[M, T, dof]`` the planned trajectories the replay built.
+        extras: the task's further outcomes, each ``[M, ...]`` (Box Pusher: ``final_box_pose``).
+    """
+
+    obs: np.ndarray
+    acts: np.ndarray
+    next_obs: np.ndarray
+    dones: np.ndarray
+    episodes: np.ndarray
+    contexts: np.ndarray
+    metrics: dict[str, np.ndarray]
+    trajectories: np.ndarray
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.acts)
+
+    def to_imitation(self) -> Any:
+        """The transitions as ``imitation.data.types.Transitions`` (what ``imitation``'s BC and GAIL take;
+        needs the ``baselines`` extra)."""
+        from imitation.data import types  # optional dependency: only this conversion needs it
+
+        return types.Transitions(
+            obs=self.obs,
+            acts=self.acts,
+            infos=np.array([{} for _ in range(len(self))]),
+            next_obs=self.next_obs,
+            dones=self.dones,
+        )
+
+
+def replay_transitions(
+    task: str | Task,
+    trajectories: np.ndarray,
+    contexts: np.ndarray,
+    *,
+    frame_stack: int = 1,
+    dtype: Any = np.float32,
+    **options: Any,
+) -> ExpertTransitions:
+    """Replay planned trajectories through the environment of ``task``, all in one batch.
+
+    Args:
+        task: a task name or task object (:func:`~vigor.envs.episodes.make_episodes`).
+        trajectories: ``[M, T, dof]`` planned trajectories.
+        contexts: ``[M, c]`` their contexts.
+        frame_stack, dtype, options: the environment's settings (:class:`~vigor.envs.gym_env.VigorEnv`).
+
+    Returns:
+        The ``M T`` transitions with the replayed episodes' metrics.
+    """
+    trajectories = np.asarray(trajectories, dtype=np.float64)
+    contexts = np.array(contexts, dtype=np.float64, ndmin=2)
+    num_episodes = len(trajectories)
+    if len(contexts) != num_episodes:
+        raise ValueError(f"{num_episodes} trajectories but {len(contexts)} contexts")
+    batch = EnvBatch(task, num_episodes, frame_stack=frame_stack, dtype=dtype, **options)
+    actions = batch.actions_of(trajectories)  # [M, T, A]
+    observations = [batch.reset(contexts)]
+    infos: list[dict[str, Any]] = []
+    for t in range(batch.episodes.num_steps):
+        observation, _, _, infos = batch.step(actions[:, t])
+        observations.append(observation)
+    stacked = np.stack(observations, axis=1)  # [M, T + 1, k F]
+    T = batch.episodes.num_steps
+    dones = np.zeros((num_episodes, T), dtype=bool)
+    dones[:, -1] = True
+    extras = {key: np.stack([info[key] for info in infos]) for key in infos[0] if key == "final_box_pose"}
+    return ExpertTransitions(
+        obs=stacked[:, :-1].reshape(num_episodes * T, -1),
+        acts=actions.astype(batch.dtype).reshape(num_episodes * T, -1),
+        next_obs=stacked[:, 1:].reshape(num_episodes * T, -1),
+        dones=dones.reshape(-1),
+        episodes=np.repeat(np.arange(num_episodes), T),
+        contexts=contexts,
+        metrics={name: np.array([info["metrics"][name] for info in infos]) for name in infos[0]["metrics"]},
+        trajectories=np.stack([info["trajectory"] for info in infos]),
+        extras=extras,
+    )
+
+
+def experiment_transitions(task: str | Task, data: ExperimentData, **options: Any) -> ExpertTransitions:
+    """The transitions of a run's expert demonstrations (``data.expert_trajectories [Ct, n, T, dof]`` in
+    ``data.train_contexts``, context-major), replayed with the environment settings ``options``."""
+    num_contexts, num_demos = data.expert_trajectories.shape[:2]
+    trajectories = data.expert_trajectories.reshape(
+        num_contexts * num_demos, *data.expert_trajectories.shape[2:]
+    )
+    contexts = np.repeat(data.train_contexts, num_demos, axis=0)
+    return replay_transitions(task, trajectories, contexts, **options)
+
+
+def demonstration_transitions(
+    config: Config, task: Task, dataset: DemoDataset, source: str, **options: Any
+) -> tuple[ExperimentData, ExpertTransitions]:
+    """A run's split (:func:`~vigor.demos.split.split_data`: train contexts, their demonstrations as
+    ``config.data.demonstrations`` says, test contexts) and the transitions of its demonstrations.
+
+    The environment is built from the task's name with ``options`` (``descriptor``, ``frame_stack``, ...),
+    so its observations do not follow the run's descriptor variant unless asked to.
+    """
+    data = split_data(config, task, dataset, source)
+    return data, experiment_transitions(task.name, data, **options)
