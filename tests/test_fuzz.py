@@ -164,7 +164,7 @@ def _values_around(kind: str, valid: str):
 FIELDS = [
     (method, key, kind, valid)
     for method in ("vigor", "drex", "bc-t", "bcgmm-t")
-    for key, kind, valid in settings_table(resolve_config("planar-reacher", method))
+    for key, kind, valid, _ in settings_table(resolve_config("planar-reacher", method))
     if key not in ("task", "method", "data.demos")
 ]
 

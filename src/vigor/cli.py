@@ -24,7 +24,7 @@ from rich.console import Console  # noqa: E402
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from vigor.config import apply_overrides  # noqa: E402
+from vigor.config import apply_overrides, settings_table  # noqa: E402
 from vigor.demos import save_dataset  # noqa: E402
 from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset  # noqa: E402
 from vigor.demos.dataset import load_dataset  # noqa: E402
@@ -162,6 +162,24 @@ def _print_summary(summary: dict) -> None:
             values = summary[split]
             table.add_row(split, *(f"{values[k]:.3f}" if k in values else "-" for k in keys))
     Console().print(table)
+
+
+@app.command()
+@user_errors
+def settings(
+    task: Annotated[str, typer.Argument(help=f"The task: {TASK_NAMES}.")] = "planar-reacher",
+    method: Annotated[str, typer.Option(help=f"Learning method: {METHOD_NAMES}.")] = "vigor",
+) -> None:
+    """List every setting of METHOD on TASK: its type, the values it accepts, and the resolved value."""
+    table = Table(title=f"settings of {method} on {task} (--set key=value)")
+    for column in ("key", "type", "valid values", "value"):
+        table.add_column(column)
+    resolved = resolve_config(task, method)
+    for key, kind, valid, value in settings_table(resolved):
+        if key == "descriptor":
+            kind, valid = "choice", ", ".join(get_task(task).descriptor_variants)
+        table.add_row(key, kind, valid, value)
+    Console(width=None if sys.stdout.isatty() else 160).print(table)
 
 
 @app.command()

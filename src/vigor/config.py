@@ -51,11 +51,15 @@ class Range:
         return self.high is None or value <= self.high
 
     def describe(self) -> str:
-        low = "-inf" if self.low is None else f"{self.low:g}"
-        high = "inf" if self.high is None else f"{self.high:g}"
+        low = "-inf" if self.low is None else _number(self.low)
+        high = "inf" if self.high is None else _number(self.high)
         opening = "(" if self.low_open or self.low is None else "["
         closing = "]" if self.high is not None else ")"
         return f"{opening}{low}, {high}{closing}"
+
+
+def _number(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
 
 
 def quote(value: Any) -> str:
@@ -185,9 +189,10 @@ def check_sections(config: Config, source: str) -> None:
             check(f"{source}: {name}")
 
 
-def settings_table(config: Config) -> list[tuple[str, str, str]]:
-    """``(key, type, valid values)`` of every setting of ``config`` (for the docs and the fuzz tests)."""
-    rows: list[tuple[str, str, str]] = []
+def settings_table(config: Config) -> list[tuple[str, str, str, str]]:
+    """``(key, type, valid values, value)`` of every setting of ``config`` (``vigor settings``, the fuzz
+    tests)."""
+    rows: list[tuple[str, str, str, str]] = []
 
     def walk(section: Any, prefix: str) -> None:
         hints = typing.get_type_hints(type(section), include_extras=True)
@@ -203,10 +208,10 @@ def settings_table(config: Config) -> list[tuple[str, str, str]]:
                 annotation, *extras = typing.get_args(annotation)
                 bounds = next((e for e in extras if isinstance(e, Range)), None)
             if typing.get_origin(annotation) is Literal:
-                rows.append((prefix + f.name, "choice", ", ".join(typing.get_args(annotation))))
+                rows.append((prefix + f.name, "choice", ", ".join(typing.get_args(annotation)), str(value)))
             else:
                 kind = getattr(annotation, "__name__", str(annotation))
-                rows.append((prefix + f.name, kind, bounds.describe() if bounds else "any"))
+                rows.append((prefix + f.name, kind, bounds.describe() if bounds else "any", str(value)))
 
     walk(config, "")
     for name, section in config.sections.items():
