@@ -19,7 +19,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch  # noqa: E402
 
 from vigor.evaluation import evaluate_policies, split_summary  # noqa: E402
-from vigor.methods.driver import final_policies  # noqa: E402
 from vigor.policy.gmm import GaussianMixtures  # noqa: E402
 from vigor.runner import prepare, read_run_config  # noqa: E402
 from vigor.runs import RunDirectory  # noqa: E402
@@ -35,7 +34,7 @@ def main() -> None:
     run = RunDirectory(args.run)
     config = read_run_config(run)
     task, data = prepare(config)
-    policies, _ = final_policies(run, config)
+    policies = GaussianMixtures.from_state_dict(run.load_checkpoint()["policies"])
     Ct = len(data.train_contexts)
     test = GaussianMixtures(policies.means[Ct:], policies.chols[Ct:])
     samples = config.evaluation.samples_per_component

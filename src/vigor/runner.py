@@ -22,9 +22,9 @@ from vigor.config import Config, build_config, check_sections, parse_set, read_y
 from vigor.demos import load_demos
 from vigor.demos.split import ExperimentData, split_data
 from vigor.errors import UserError
-from vigor.evaluation import PolicyEvaluation, evaluate_splits
+from vigor.evaluation import PolicyEvaluation
 from vigor.methods import method_class
-from vigor.methods.driver import Method, ProgressCallback, final_policies
+from vigor.methods.driver import Method, ProgressCallback, evaluate_checkpoint
 from vigor.methods.driver import train as run_method
 from vigor.runs import RunDirectory
 from vigor.runtime import available_memory_bytes
@@ -133,15 +133,5 @@ def evaluate_run(
     if samples is not None:
         config.evaluation.samples_per_component = samples
     task, data = prepare(config)
-    policies, iteration = final_policies(run, config)
-    C, _, D = policies.means.shape
-    if C != len(data.contexts) or D != task.promp.num_params:
-        raise run.damaged(
-            "checkpoints/state.pt",
-            f"holds policies of {C} contexts x {D} parameters; its config.yaml describes "
-            f"{len(data.contexts)} contexts x {task.promp.num_params}",
-        )
-    _, splits = evaluate_splits(
-        task, policies, data, config.evaluation.samples_per_component, config.seed, iteration
-    )
+    splits = evaluate_checkpoint(method_class(config.method)(config, task, data), run)
     return config, task, data, splits

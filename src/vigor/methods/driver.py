@@ -98,9 +98,21 @@ class Method(ABC):
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         """One iteration (0-based ``iteration``); returns its metrics (``metrics.csv`` columns)."""
 
-    @abstractmethod
-    def policies(self) -> GaussianMixtures:
-        """The current policies: one mixture per context, the train contexts first, then the test ones."""
+    def policies(self) -> GaussianMixtures | None:
+        """The current policies over ProMP weights: one mixture per context, the train contexts first,
+        then the test ones (None for a method whose policy acts step by step; it overrides
+        :meth:`evaluate`)."""
+        return None
+
+    def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+        """The ``metrics.csv`` columns and the per-split evaluation of the current policies, with the
+        evaluation generator of ``iteration`` (the policies' mixtures by default)."""
+        policies = self.policies()
+        if policies is None:
+            raise NotImplementedError(f"{self.name} has no ProMP policies: it must override evaluate")
+        config = self.config
+        samples = config.evaluation.samples_per_component
+        return evaluate_splits(self.task, policies, self.data, samples, config.seed, iteration)
 
     @abstractmethod
     def state_dict(self) -> dict[str, Any]:
@@ -145,19 +157,6 @@ class Method(ABC):
 
 
 # ---------------------------------------------------------------------------------------------- driver
-def evaluate(method: Method, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
-    """Evaluate ``method``'s current policies with the evaluation generator of ``iteration``."""
-    config = method.config
-    return evaluate_splits(
-        method.task,
-        method.policies(),
-        method.data,
-        config.evaluation.samples_per_component,
-        config.seed,
-        iteration,
-    )
-
-
 #: Settings a resumed run may change: they do not shape its state (length, evaluation, chunking for speed).
 RESUMABLE_CHANGES = ("iterations", "evaluation.", "discriminator.chunk_size", "data.demos")
 
@@ -222,9 +221,7 @@ def _train(
     clock = RunClock(float(checkpoint["elapsed_s"]) if checkpoint is not None else 0.0)
     iteration = 0
     if checkpoint is not None and "iteration" in checkpoint:
-        method.load_state_dict(checkpoint)
-        torch.set_rng_state(checkpoint["torch_rng"])
-        iteration = checkpoint["iteration"]
+        iteration = restore(method, run, checkpoint)
 
     def save() -> None:
         run.save_checkpoint(
@@ -233,7 +230,7 @@ def _train(
                 "iteration": iteration,
                 "elapsed_s": clock(),
                 "torch_rng": torch.get_rng_state(),
-                "policies": method.policies().state_dict(),
+                **({"policies": policies.state_dict()} if (policies := method.policies()) else {}),
                 "made_from": provenance(config),
             }
         )
@@ -252,7 +249,7 @@ def _train(
             metrics = method.update(iteration, timer)
             if method.finished(iteration + 1) or iteration % config.evaluation.every == 0:
                 with timer("evaluation"):
-                    evaluation_row, splits = evaluate(method, iteration)
+                    evaluation_row, splits = method.evaluate(iteration)
                 metrics.update(evaluation_row)
         row: dict[str, float] = {"iteration": iteration, "wall_time_s": clock(), **metrics}
         run.append_row("metrics.csv", row)
@@ -266,7 +263,7 @@ def _train(
         if stop_requested() and not method.finished(iteration):
             raise interrupted(run, f"after iteration {iteration - 1}")
     if splits is None:  # resumed after the last iteration had already run
-        _, splits = evaluate(method, iteration - 1)
+        _, splits = method.evaluate(iteration - 1)
     summary = build_summary(config, method.task, method.data, splits, clock())
     summary.update(method.summary_extras())
     run.write_summary(summary)
@@ -283,20 +280,27 @@ def interrupted(run: RunDirectory, where: str) -> RunInterrupted:
     )
 
 
-def final_policies(run: RunDirectory, config: Config) -> tuple[GaussianMixtures, int]:
-    """The policies of a run's last checkpoint (checked against ``config``) and the index of the iteration
-    that produced them."""
-    checkpoint = run.load_checkpoint()
-    if checkpoint is None or "policies" not in checkpoint or "iteration" not in checkpoint:
-        raise UserError(
-            f"{run.checkpoints}: no checkpoint with policies (has the run completed an iteration?)"
-        )
-    check_checkpoint(run, config, checkpoint)
+def restore(method: Method, run: RunDirectory, checkpoint: dict[str, Any]) -> int:
+    """Load a checked checkpoint into ``method`` (after its :meth:`~Method.setup`) and torch's global
+    generator; returns the number of completed iterations. A state that does not fit is one line."""
     try:
-        policies = GaussianMixtures.from_state_dict(checkpoint["policies"])
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError):
-        raise run.damaged("checkpoints/state.pt", "damaged policies") from None
-    return policies, int(checkpoint["iteration"]) - 1
+        method.load_state_dict(checkpoint)
+        torch.set_rng_state(checkpoint["torch_rng"])
+        return int(checkpoint["iteration"])
+    except (KeyError, RuntimeError, ValueError, TypeError, IndexError, AttributeError) as error:
+        raise run.damaged("checkpoints/state.pt", f"damaged state ({error.__class__.__name__})") from None
+
+
+def evaluate_checkpoint(method: Method, run: RunDirectory) -> dict[str, PolicyEvaluation]:
+    """The evaluation of the policies in a run's last checkpoint, with the evaluation generator of the
+    iteration that produced them (``vigor evaluate`` and ``vigor plot``)."""
+    method.setup()
+    checkpoint = run.load_checkpoint()
+    if checkpoint is None or "iteration" not in checkpoint:
+        raise UserError(f"{run.checkpoints}: no checkpoint after an iteration (has the run completed one?)")
+    check_checkpoint(run, method.config, checkpoint)
+    iteration = restore(method, run, checkpoint)
+    return method.evaluate(iteration - 1)[1]
 
 
 # ---------------------------------------------------------------------------------------------- results
