@@ -250,3 +250,37 @@ def test_dataset_members_are_checked_before_they_are_read(tmp_path, members, mes
 def test_summary_is_written_atomically(finished_run):
     assert json.loads((finished_run / "summary.json").read_text())["iterations"] == 2
     assert not list(finished_run.glob(".*.tmp"))
+
+
+# ------------------------------------------------------------------------------------------ settings
+BAD_SETTINGS = (
+    "policy.num_components=0", "evaluation.every=0", "data.num_train_contexts=0",
+    "data.demos_per_context=0", "evaluation.samples_per_component=0",
+    "policy.samples_per_component=100000000", "policy.kl_bound=0", "policy.kl_bound=-1",
+    "policy.kl_bound=nan", "policy.kl_bound=.inf", "discriminator.learning_rate=-1",
+    "discriminator.dropout=1.5", "policy.samples_per_component=1", "method=drex",
+    "discriminator.layers=0", "discriminator.channels=0", "discriminator.num_discriminators=0",
+    "discriminator.batch_size=0", "discriminator.kernel_size=0", "discriminator.validation_split=1.0",
+    "discriminator.architecture=transformer", "discriminator.reward_precision=float16",
+)  # fmt: skip
+REFUSED = [
+    ["--iterations", "0"],
+    ["--iterations", "-1"],
+    ["--seed", "-1"],
+    *(["--set", s] for s in BAD_SETTINGS),
+]
+
+
+@pytest.mark.parametrize("args", REFUSED, ids=lambda args: args[-1])
+def test_bad_settings_end_in_one_line_before_any_progress(tmp_path, args):
+    result = CliRunner().invoke(app, ["train", "planar-reacher", "--out", str(tmp_path / "run"), *args])
+    assert result.exit_code == 2, result.output
+    assert one_line(result.output).startswith("error: ") and "━" not in result.output
+    assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
+def test_a_run_too_large_for_the_machine_is_refused(tmp_path):
+    args = ["train", "panda-reacher", "--set", "policy.samples_per_component=100000", "--out", str(tmp_path)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert "GiB available" in one_line(result.output)
