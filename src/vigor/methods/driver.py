@@ -218,7 +218,10 @@ def _train(
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
         check_checkpoint(run, config, checkpoint)
-    clock = RunClock(float(checkpoint["elapsed_s"]) if checkpoint is not None else 0.0)
+    elapsed_s = checkpoint.get("elapsed_s", 0.0) if checkpoint is not None else 0.0
+    if not isinstance(elapsed_s, (int, float)) or not 0 <= elapsed_s < float("inf"):
+        raise run.damaged("checkpoints/state.pt", f"damaged state (elapsed_s={elapsed_s!r})")
+    clock = RunClock(float(elapsed_s))
     iteration = 0
     if checkpoint is not None and "iteration" in checkpoint:
         iteration = restore(method, run, checkpoint)
