@@ -12,7 +12,7 @@ SOURCE = Path(__file__).resolve().parents[1] / "src" / "vigor"
 MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
 #: Function-level imports of project modules that are allowed (a deferred heavy optional dependency).
-DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset()
+DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset({("vigor.methods.state_action", "vigor.envs")})
 
 
 def _module_name(path: Path) -> str:

@@ -21,6 +21,7 @@ from vigor.envs.episodes import (
     make_episodes,
 )
 from vigor.envs.gym_env import BoxPusherEnv, PandaReacherEnv, PlanarReacherEnv, VigorEnv
+from vigor.envs.policies import MixtureDistribution, MixturePolicy, component_gaussians
 from vigor.envs.transitions import (
     ExpertTransitions,
     demonstration_transitions,
@@ -56,11 +57,14 @@ __all__ = [
     "Episodes",
     "ExpertTransitions",
     "FrameStack",
+    "MixtureDistribution",
+    "MixturePolicy",
     "PandaReacherEnv",
     "PlanarReacherEnv",
     "ReacherEpisodes",
     "VigorEnv",
     "VigorVecEnv",
+    "component_gaussians",
     "demonstration_transitions",
     "draw_context",
     "experiment_transitions",

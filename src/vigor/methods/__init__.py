@@ -5,13 +5,16 @@ here plus one entry in :data:`METHODS`."""
 from __future__ import annotations
 
 from vigor.errors import UserError
+from vigor.methods.bc_state import StateBC, StateMixtureBC
 from vigor.methods.bc_trajectory import TrajectoryBC, TrajectoryMixtureBC
 from vigor.methods.drex import Drex
 from vigor.methods.driver import Method
 from vigor.methods.vigor import Vigor
 
 #: Method name (as used on the command line) -> its class.
-METHODS: dict[str, type[Method]] = {cls.name: cls for cls in (Vigor, Drex, TrajectoryBC, TrajectoryMixtureBC)}
+METHODS: dict[str, type[Method]] = {
+    cls.name: cls for cls in (Vigor, Drex, TrajectoryBC, TrajectoryMixtureBC, StateBC, StateMixtureBC)
+}
 
 
 def method_class(name: str) -> type[Method]:

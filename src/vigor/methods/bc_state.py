@@ -1,0 +1,189 @@
+"""State-action behavioural cloning: BC(S) and BC-GMM(S) (paper appendix E.2, Tables 4 and 5).
+
+The examples are the expert transitions (:func:`vigor.envs.experiment_transitions`): the demonstrations'
+actions (finite differences of their planned trajectories, normalised to ``[-1, 1]``) with the
+observations of the environment replaying them, at the train contexts. imitation's ``bc.BC`` trains the
+policy: minibatches of ``bc.batch_size`` from a fresh shuffle every epoch (last incomplete batch dropped),
+Adam at ``bc.learning_rate``, loss = mean negative log-likelihood - ``bc.entropy_weight`` x entropy.
+
+* BC(S): SB3's ``ActorCriticPolicy``, an MLP (``bc.layers`` x ``bc.width``, Tanh) to a diagonal Gaussian
+  with a state-independent log-std;
+* BC-GMM(S): :class:`vigor.envs.MixturePolicy`, the same MLP to a mixture of ``bc.num_components``
+  Gaussians, its categorical weights trained or uniform (``bc.train_mixture_weights``).
+
+In the shared driver one iteration is a block of about 1/30 of ``bc.epochs`` epochs (a ``metrics.csv`` row
+with the full-data loss terms, a checkpoint); the shuffles come from torch's global generator, which the
+driver checkpoints, so a resumed run continues bit-identically. Evaluation is closed loop in the
+environment (:mod:`.state_action`), BC-GMM(S) with one fixed component per trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import numpy as np
+import torch
+
+from vigor.config import Config, Range
+from vigor.errors import UserError
+from vigor.evaluation import PolicyEvaluation
+from vigor.methods.driver import Method, RunClock
+from vigor.methods.state_action import (
+    ActionChoice,
+    EnvConfig,
+    env_options,
+    envs,
+    evaluate_splits_closed_loop,
+    imitation_logger,
+)
+from vigor.runs import RunDirectory
+from vigor.runtime import PhaseTimer, seed_everything
+from vigor.tasks.base import Task
+
+#: Metrics rows per run.
+LOG_BLOCKS = 30
+
+
+@dataclass
+class StateBCConfig:
+    """BC(S) and BC-GMM(S): an MLP from the observation to a Gaussian (mixture) over the action."""
+
+    layers: Annotated[int, Range(0, 64)] = 2
+    width: Annotated[int, Range(1, 65_536)] = 64
+    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(S); mixture components for BC-GMM(S)
+    train_mixture_weights: bool = False  #: BC-GMM(S): learn the categorical weights (else uniform)
+    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
+    batch_size: Annotated[int, Range(1, 1_000_000)] = 128  #: at most the number of transitions
+    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
+    epochs: Annotated[int, Range(1, 100_000_000)] = 3000  #: passes over the expert transitions
+    actions: ActionChoice = "sample"  #: evaluation: draw actions from the Gaussians, or take their means
+
+
+class StateBC(Method):
+    """BC(S): a diagonal-Gaussian SB3 policy cloned from the expert transitions (module docstring)."""
+
+    name = "bc-s"
+    sections = {"bc": StateBCConfig, "env": EnvConfig}
+    progress_unit = "epochs"
+
+    @classmethod
+    def check_config(cls, config: Config, task: Task) -> None:
+        if cls is StateBC and config.bc.num_components != 1:
+            raise UserError(
+                f"bc.num_components={config.bc.num_components}: BC(S) has one Gaussian; use bcgmm-s"
+            )
+        env_options(config.env, task)
+
+    def setup(self) -> None:
+        config, bc = self.config, self.config.bc
+        seed_everything(config.seed)
+        self.options = env_options(config.env, self.task)
+        self.transitions = envs().experiment_transitions(self.task, self.data, **self.options)
+        if not 1 <= bc.batch_size <= len(self.transitions):
+            raise UserError(
+                f"bc.batch_size={bc.batch_size}: must be in [1, {len(self.transitions)}] (the transitions)"
+            )
+        self.trainer = self._trainer(imitation_logger(None))
+        self.epoch = 0
+        self.block_epochs = max(1, math.ceil(bc.epochs / LOG_BLOCKS))
+
+    def _trainer(self, logger: Any) -> Any:
+        from gymnasium import spaces  # the baselines extra
+        from imitation.algorithms import bc as imitation_bc
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        config, bc = self.config, self.config.bc
+        transitions = self.transitions
+        observation_space = spaces.Box(-np.inf, np.inf, transitions.obs.shape[1:], np.float32)
+        action_space = spaces.Box(-1.0, 1.0, transitions.acts.shape[1:], np.float32)
+        kwargs: dict[str, Any] = {
+            "observation_space": observation_space,
+            "action_space": action_space,
+            "lr_schedule": lambda _: bc.learning_rate,
+            "net_arch": dict(pi=[bc.width] * bc.layers, vf=[]),
+            "activation_fn": torch.nn.Tanh,
+        }
+        if self.name == "bc-s":
+            policy = ActorCriticPolicy(**kwargs)
+        else:
+            policy = envs().MixturePolicy(
+                **kwargs, num_components=bc.num_components, train_weights=bc.train_mixture_weights
+            )
+        return imitation_bc.BC(
+            observation_space=observation_space,
+            action_space=action_space,
+            rng=np.random.default_rng(config.seed),
+            policy=policy,
+            demonstrations=transitions.to_imitation(),
+            batch_size=bc.batch_size,
+            optimizer_kwargs={"lr": bc.learning_rate},
+            ent_weight=bc.entropy_weight,
+            device="cpu",
+            custom_logger=logger,
+        )
+
+    def prepare(self, run: RunDirectory, checkpoint: dict | None, clock: RunClock, save: Any) -> None:
+        """Send imitation's logger into the run directory (one folder per start of the run)."""
+        start = 0 if checkpoint is None else int(checkpoint.get("iteration", 0))
+        logger = imitation_logger(run.path / "imitation" / f"from-iteration-{start}")
+        self.trainer.logger = logger
+        self.trainer._bc_logger = type(self.trainer._bc_logger)(logger)
+
+    @property
+    def num_iterations(self) -> int:
+        return math.ceil(self.config.bc.epochs / self.block_epochs)
+
+    def finished(self, iteration: int) -> bool:
+        return self.epoch >= self.config.bc.epochs
+
+    def progress(self, iteration: int) -> tuple[int, int]:
+        return self.epoch, self.config.bc.epochs
+
+    def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
+        epochs = min(self.block_epochs, self.config.bc.epochs - self.epoch)
+        with timer("training"), warnings.catch_warnings():
+            # imitation's loss logging converts a tensor that requires grad to a float
+            warnings.filterwarnings("ignore", message=".*requires_grad.*", category=UserWarning)
+            self.trainer.train(n_epochs=epochs, progress_bar=False, log_interval=10**9)
+        self.epoch += epochs
+        return {**self.loss_terms(), "bc/epochs": self.epoch}
+
+    def loss_terms(self) -> dict[str, float]:
+        """imitation's BC loss terms on all expert transitions."""
+        with torch.no_grad():
+            terms = self.trainer.loss_calculator(
+                self.trainer.policy, torch.tensor(self.transitions.obs), torch.tensor(self.transitions.acts)
+            )
+        return {
+            "bc/loss": float(terms.loss),
+            "bc/neglogp": float(terms.neglogp),
+            "bc/entropy": float(terms.entropy) if terms.entropy is not None else math.nan,
+        }
+
+    def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+        config = self.config
+        return evaluate_splits_closed_loop(
+            self.task, self.trainer.policy, self.data, config.evaluation.samples_per_component,
+            config.seed, iteration, self.options, config.bc.actions,
+        )  # fmt: skip
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "epoch": self.epoch,
+            "policy": self.trainer.policy.state_dict(),
+            "optimizer": self.trainer.optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.trainer.policy.load_state_dict(state["policy"])
+        self.trainer.optimizer.load_state_dict(state["optimizer"])
+        self.epoch = int(state["epoch"])
+
+
+class StateMixtureBC(StateBC):
+    """BC-GMM(S): a mixture-density SB3 policy cloned from the expert transitions (module docstring)."""
+
+    name = "bcgmm-s"

@@ -1,0 +1,154 @@
+"""What the state-action baselines (BC(S), BC-GMM(S), GAIL) share: their environment settings, the
+deferred import of :mod:`vigor.envs`, closed-loop evaluation, imitation's logger and plain RNG states.
+
+:mod:`vigor.envs` needs the ``baselines`` extra (gymnasium, Stable-Baselines3), which the core of vigor
+never imports: :func:`envs` imports it when a state-action method first needs it (the one allowed
+function-level import of a project module), so ``vigor --help`` and every other method run without it.
+
+Closed-loop evaluation (:func:`evaluate_closed_loop`): at every train and test context, for every policy
+component ``k``, ``samples_per_component`` episodes in one batched environment, each acting with
+component ``k`` throughout (BC-GMM(S): one fixed component per trajectory; BC(S) and GAIL have one). An
+action is the component's mean (``actions: mean``) or a draw from its Gaussian (``sample``, the default, as
+the trajectory methods sample their policies), clipped to the action space as SB3 does. The noise comes
+from the evaluation generator of ``(seed, iteration)``, so evaluation never changes training.
+Shapes: ``C`` contexts, ``K`` components, ``S`` samples, ``T`` steps, ``P`` end-effector coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import torch
+
+from vigor.config import Range
+from vigor.demos.split import ExperimentData
+from vigor.errors import UserError
+from vigor.evaluation import PolicyEvaluation, evaluation_generator, split_row
+from vigor.tasks.base import Task
+from vigor.tasks.two_target import TwoTargetReacher
+
+#: How evaluation picks actions: the component's mean, or a draw from its Gaussian.
+ActionChoice = Literal["sample", "mean"]
+
+
+@dataclass
+class EnvConfig:
+    """The environment the state-action methods observe (``vigor.envs``): frames per observation, the
+    reachers' one-hot of the target reached last, the Box Pusher's online descriptors."""
+
+    frame_stack: Annotated[int, Range(1, 5)] = 1
+    target_encoding: bool = False  #: reachers only
+    online: bool = False  #: Box Pusher only
+
+
+def envs() -> ModuleType:
+    """:mod:`vigor.envs`, imported on first use (one line naming the extra when it is missing)."""
+    try:
+        import vigor.envs as module  # the baselines extra: deferred so the core never imports it
+    except ImportError as error:
+        raise UserError(
+            f"the state-action baselines need the baselines extra (pip install 'vigor[baselines]'): {error}"
+        ) from None
+    return module
+
+
+def env_options(env: EnvConfig, task: Task) -> dict[str, Any]:
+    """The environment keyword arguments of ``env`` on ``task`` (actions normalised to ``[-1, 1]``)."""
+    options: dict[str, Any] = {"frame_stack": env.frame_stack, "normalize_actions": True}
+    if isinstance(task, TwoTargetReacher):
+        if env.online:
+            raise UserError("env.online: only the Box Pusher has online descriptors")
+        options["target_encoding"] = env.target_encoding
+    else:
+        if env.target_encoding:
+            raise UserError(f"env.target_encoding: only the reachers encode targets, not {task.name}")
+        options["online"] = env.online
+    return options
+
+
+def evaluate_closed_loop(
+    task: Task,
+    policy: Any,
+    contexts: np.ndarray,
+    num_samples: int,
+    generator: torch.Generator,
+    options: dict[str, Any],
+    actions: ActionChoice = "sample",
+) -> PolicyEvaluation:
+    """Roll out an SB3 policy component-wise at ``contexts [C, c]`` (module docstring).
+
+    Args:
+        policy: an SB3 ``ActorCriticPolicy`` (a :class:`~vigor.envs.MixturePolicy` evaluates per component).
+        options: the environment's settings (:func:`env_options`).
+    """
+    module = envs()
+    C = len(contexts)
+    num_components = getattr(policy, "num_components", 1)
+    K, S = num_components, num_samples
+    batch = module.EnvBatch(task, C * K * S, **options)
+    component = torch.as_tensor(np.tile(np.repeat(np.arange(K), S), C))
+    rows = torch.arange(C * K * S)
+    observation = batch.reset(np.repeat(np.asarray(contexts, dtype=np.float64), K * S, axis=0))
+    infos: list[dict[str, Any]] = []
+    with torch.no_grad():
+        for _ in range(batch.episodes.num_steps):
+            means, stds = module.component_gaussians(policy, torch.as_tensor(observation))
+            action = means[rows, component]
+            if actions == "sample":
+                action = action + stds[rows, component] * torch.randn(action.shape, generator=generator)
+            bound = batch.action_bound
+            observation, _, _, infos = batch.step(action.clamp(-bound, bound).double().numpy())
+    metrics = {
+        name: np.array([info["metrics"][name] for info in infos]).reshape(C, K, S).mean(-1)
+        for name in infos[0]["metrics"]
+    }
+    trajectories = torch.as_tensor(np.stack([info["trajectory"] for info in infos]))
+    paths = task.end_effector_path(trajectories).reshape(C, K, S, task.num_steps, -1).numpy()
+    return PolicyEvaluation(metrics, paths.mean(axis=2), paths)
+
+
+def evaluate_splits_closed_loop(
+    task: Task,
+    policy: Any,
+    data: ExperimentData,
+    num_samples: int,
+    seed: int,
+    iteration: int,
+    options: dict[str, Any],
+    actions: ActionChoice = "sample",
+) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+    """The ``metrics.csv`` columns and the evaluation of the train and test splits (as
+    :func:`vigor.evaluation.evaluate_splits`, in closed loop)."""
+    generator = evaluation_generator(seed, iteration)
+    row: dict[str, float] = {}
+    splits = {}
+    for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
+        splits[split] = evaluate_closed_loop(task, policy, contexts, num_samples, generator, options, actions)
+        row.update(split_row(split, task, splits[split]))
+    return row, splits
+
+
+def imitation_logger(folder: Path | None) -> Any:
+    """imitation's logger writing CSV into ``folder`` (None: writes nothing; imitation's own default is a
+    folder in the system's temp directory)."""
+    from imitation.util import logger  # the baselines extra
+    from stable_baselines3.common.logger import Logger
+
+    if folder is None:
+        return logger.HierarchicalLogger(Logger(None, []), format_strs=())
+    return logger.configure(folder, format_strs=["csv"])
+
+
+def numpy_global_state() -> list[Any]:
+    """NumPy's legacy global generator (SB3 and imitation shuffle with it) as plain values."""
+    name, keys, position, has_gauss, cached = np.random.get_state()  # noqa: NPY002 - what SB3 uses
+    return [name, keys.tolist(), int(position), int(has_gauss), float(cached)]
+
+
+def set_numpy_global_state(state: list[Any]) -> None:
+    name, keys, position, has_gauss, cached = state
+    np.random.set_state((name, np.asarray(keys, dtype=np.uint32), position, has_gauss, cached))  # noqa: NPY002
