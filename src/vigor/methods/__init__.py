@@ -9,11 +9,12 @@ from vigor.methods.bc_state import StateBC, StateMixtureBC
 from vigor.methods.bc_trajectory import TrajectoryBC, TrajectoryMixtureBC
 from vigor.methods.drex import Drex
 from vigor.methods.driver import Method
+from vigor.methods.gail import Gail
 from vigor.methods.vigor import Vigor
 
 #: Method name (as used on the command line) -> its class.
 METHODS: dict[str, type[Method]] = {
-    cls.name: cls for cls in (Vigor, Drex, TrajectoryBC, TrajectoryMixtureBC, StateBC, StateMixtureBC)
+    cls.name: cls for cls in (Vigor, Drex, TrajectoryBC, TrajectoryMixtureBC, StateBC, StateMixtureBC, Gail)
 }
 
 

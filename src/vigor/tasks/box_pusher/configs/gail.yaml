@@ -1,0 +1,28 @@
+# GAIL on the Box Pusher: the paper's settings (appendix E.2, Table 8). Training length is
+# gail.total_timesteps (PPO rollouts of gail.n_steps x gail.num_envs steps); `iterations` is not used.
+data:
+  num_train_contexts: 6
+  num_test_contexts: 6
+  demos_per_context: 3
+  demonstrations: promp
+env:
+  frame_stack: 1
+gail:
+  total_timesteps: 1000000
+  n_steps: 2048
+  num_envs: 8
+  policy_layers: 2
+  policy_width: 32
+  policy_batch_size: 256
+  policy_epochs: 10
+  policy_learning_rate: 3.0e-4
+  discriminator_layers: 3
+  discriminator_width: 64
+  discriminator_batch_size: 64
+  discriminator_learning_rate: 3.0e-4
+  discriminator_updates: 4
+  contexts: train
+  actions: sample
+evaluation:
+  samples_per_component: 5  # paper Table 1; every sample is simulated
+  every: 1

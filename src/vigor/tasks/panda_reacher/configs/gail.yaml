@@ -1,0 +1,29 @@
+# GAIL on the Panda Reacher: the paper's settings (appendix E.2, Table 8). Training length is
+# gail.total_timesteps (PPO rollouts of gail.n_steps x gail.num_envs steps); `iterations` is not used.
+data:
+  num_train_contexts: 6
+  num_test_contexts: 6
+  demos_per_context: 5
+  demonstrations: promp
+env:
+  frame_stack: 5
+  target_encoding: false
+gail:
+  total_timesteps: 3000000
+  n_steps: 2048
+  num_envs: 8
+  policy_layers: 2
+  policy_width: 32
+  policy_batch_size: 64
+  policy_epochs: 10
+  policy_learning_rate: 3.0e-4
+  discriminator_layers: 2
+  discriminator_width: 64
+  discriminator_batch_size: 64
+  discriminator_learning_rate: 3.0e-4
+  discriminator_updates: 4
+  contexts: train
+  actions: sample
+evaluation:
+  samples_per_component: 100
+  every: 1
