@@ -11,7 +11,9 @@ from pathlib import Path
 SOURCE = Path(__file__).resolve().parents[1] / "src" / "vigor"
 MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
-#: Function-level imports of project modules that are allowed (a deferred heavy optional dependency).
+#: Function-level imports of project modules that are allowed, each deferring a heavy optional dependency:
+#: vigor.envs needs the `baselines` extra (gymnasium, Stable-Baselines3, imitation), which the state-action
+#: methods use and nothing else of the core may import.
 DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset({("vigor.methods.state_action", "vigor.envs")})
 
 
