@@ -237,6 +237,10 @@ def _npy_header(shape: tuple[int, ...], dtype: str = "<f8") -> bytes:
         ({"contexts.npy": _npy_header((10**13,)) + b"\0" * 64}, "more than a dataset may hold"),
         ({"contexts.npy": _npy_header((1000, 4)) + b"\0" * 64}, "more data than the file holds"),
         ({"contexts.npy": b"just some bytes, not an array"}, "contexts is not a .npy array"),
+        (
+            {"contexts.npy": b"\x93NUMPY\x01\x00\x0a\x00{'descr': ("},
+            "contexts is not a .npy array",
+        ),  # fuzz find
         ({"payload.npy": b"\0" * 10}, "unknown key 'payload'"),
         ({"contexts.npy": _npy_header((3,), "|O") + b"\0" * 64}, "pickled Python objects"),
     ],

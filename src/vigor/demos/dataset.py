@@ -256,7 +256,7 @@ def _check_header(member, declared_size: int, key: str, where: str) -> None:
             np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         )
         header = read(member, max_header_size=10_000)
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as error:
+    except Exception as error:  # numpy parses the untrusted header text: any failure means "not an .npy"
         raise UserError(f"{where}: {key} is not a .npy array ({error.__class__.__name__})") from None
     shape, _, dtype = header
     if dtype.hasobject:
