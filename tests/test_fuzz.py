@@ -10,6 +10,7 @@ printed at the end of the test session.
 from __future__ import annotations
 
 import math
+import os
 import resource
 import shutil
 import tempfile
@@ -30,11 +31,15 @@ from vigor.runner import evaluate_run, resolve_config, train
 from vigor.runs import RunDirectory
 from vigor.tasks import get_task
 
-CASES = 300  #: generated inputs per target
-MEMORY_BOUND_MB = (
-    4096  #: the fuzzing process never grows beyond this (a refused huge shape allocates nothing)
-)
-FUZZ = settings(max_examples=CASES, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+#: generated inputs per target (VIGOR_FUZZ_CASES=2000 for a longer hunt); in CI the cases are the same
+#: every run (derandomized), so a red run can be reproduced, elsewhere they are new each time
+CASES = int(os.environ.get("VIGOR_FUZZ_CASES", "300"))
+#: the fuzzing process never grows beyond this (a refused huge shape allocates nothing)
+MEMORY_BOUND_MB = 4096
+FUZZ = settings(
+    max_examples=CASES, deadline=None, suppress_health_check=list(HealthCheck), database=None,
+    derandomize=os.environ.get("CI") == "true",
+)  # fmt: skip
 SMALL = [
     "policy.samples_per_component=400", "evaluation.samples_per_component=5", "data.num_train_contexts=2",
     "data.num_test_contexts=2", "policy.num_components=2", "discriminator.num_discriminators=2",
