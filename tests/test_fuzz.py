@@ -2,9 +2,9 @@
 ``--set`` values and the config schema, ``--config`` files, checkpoints and run directories.
 
 The contract for every generated input: a result, or exactly one ``UserError`` whose message is one line
-(what the CLI prints as ``error: ...`` with exit status 2); never another exception, never a hang (each
-target has a time budget), never more memory than stated. Each target counts its cases; the counts are
-printed at the end of the test session.
+(what the CLI prints as ``error: ...`` with exit status 2); never another exception, never a hang (no
+input may take longer than :data:`DEADLINE`), never more memory than stated. Each target counts its
+cases; the counts are printed at the end of the test session.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import os
 import resource
 import shutil
 import tempfile
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +37,10 @@ from vigor.tasks import get_task
 CASES = int(os.environ.get("VIGOR_FUZZ_CASES", "300"))
 #: the fuzzing process never grows beyond this (a refused huge shape allocates nothing)
 MEMORY_BOUND_MB = 4096
+#: no generated input may take longer than this (a hang fails the test)
+DEADLINE = timedelta(seconds=20)
 FUZZ = settings(
-    max_examples=CASES, deadline=None, suppress_health_check=list(HealthCheck), database=None,
+    max_examples=CASES, deadline=DEADLINE, suppress_health_check=list(HealthCheck), database=None,
     derandomize=os.environ.get("CI") == "true",
 )  # fmt: skip
 SMALL = [
@@ -239,7 +242,7 @@ def test_checkpoints_and_run_directories(workspace, fuzz_counts):
     files = ["checkpoints/state.pt", "config.yaml", "metrics.csv"]
     originals = {name: (source / name).read_bytes() for name in files}
 
-    @settings(FUZZ, max_examples=CASES // 2)
+    @FUZZ
     @given(st.sampled_from(files), MUTATIONS, st.sampled_from(["evaluate", "rows", "checkpoint"]))
     def check(name, mutation, reader):
         shutil.rmtree(copy, ignore_errors=True)
