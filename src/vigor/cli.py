@@ -31,6 +31,9 @@ from vigor.demos.dataset import load_dataset  # noqa: E402
 from vigor.demos.original import import_original  # noqa: E402
 from vigor.errors import RunInterrupted, UserError  # noqa: E402
 from vigor.evaluation import evaluate_expert  # noqa: E402
+from vigor.experiments import slurm  # noqa: E402
+from vigor.experiments import sweep as sweeps
+from vigor.experiments.spec import load_spec, parse_slurm  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.driver import build_summary, write_plots  # noqa: E402
 from vigor.plots import plot_demonstrations  # noqa: E402
@@ -280,6 +283,90 @@ def demos_show(
     spec = task_spec(dataset.task)
     plot_demonstrations(spec, task, paths, contexts, plot_file, title=f"{dataset.task}: {dataset.source}")
     console.print(f"plot: {plot_file}")
+
+
+@app.command()
+@user_errors
+def sweep(
+    spec: Annotated[
+        str, typer.Argument(help="A sweep spec file or shipped name; 'status SPEC' for its table.")
+    ],
+    status_of: Annotated[
+        str | None, typer.Argument(metavar="[SPEC]", help="With 'status': the spec.")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option(help="Local worker processes (default: the cores).")] = None,
+    launcher: Annotated[str, typer.Option(help="local (a process pool) or slurm (submitit).")] = "local",
+    out: Annotated[Path | None, typer.Option(help="Output root (default: the spec's out).")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the runs to do; start none.")] = False,
+    partition: Annotated[str | None, typer.Option(help="Slurm partition.")] = None,
+    time_min: Annotated[int | None, typer.Option(help="Slurm time limit per job, minutes.")] = None,
+    mem_gb: Annotated[int | None, typer.Option(help="Slurm memory per job, GB.")] = None,
+    cpus_per_task: Annotated[int | None, typer.Option(help="Slurm CPUs per job.")] = None,
+) -> None:
+    """Run a sweep (tasks x methods x seeds x variants): skip done runs, resume killed ones, record failures.
+
+    `vigor sweep status SPEC` prints every run's state: done, running, resumable, failed, stale, pending.
+    """
+    if spec == "status":
+        if status_of is None:
+            raise UserError("vigor sweep status: name the SPEC")
+        _sweep_status(load_spec(status_of, out))
+        return
+    if status_of is not None:
+        raise UserError(
+            f"vigor sweep: unexpected argument {status_of!r} (did you mean 'status {status_of}'?)"
+        )
+    if launcher not in ("local", "slurm"):
+        raise UserError(f"--launcher {launcher}: expected local or slurm")
+    if jobs is not None and jobs < 1:
+        raise UserError(f"--jobs {jobs}: must be at least 1")
+    loaded = load_spec(spec, out)
+    todo = sweeps.todo(loaded)
+    console.print(f"{loaded.name}: {len(loaded.runs)} runs, {len(todo)} to do, output {loaded.out}")
+    if dry_run:
+        for run in todo:
+            console.print(f"  {run.id}  ({sweeps.run_state(loaded.out, run)})")
+        return
+    if launcher == "slurm":
+        given = {
+            "partition": partition,
+            "time_min": time_min,
+            "mem_gb": mem_gb,
+            "cpus_per_task": cpus_per_task,
+        }
+        settings = slurm.slurm_settings(loaded, parse_slurm(given, "--launcher slurm"))
+        submitted = slurm.submit_slurm(loaded, settings, todo)
+        console.print(f"submitted {len(submitted)} jobs: " + " ".join(job.job_id for job in submitted))
+        return
+    outcomes = sweeps.run_local(loaded, jobs, lambda run, event: console.print(f"{run.id}: {event}"))
+    failed = [run_id for run_id, outcome in outcomes.items() if outcome.startswith("failed")]
+    _sweep_status(loaded)
+    if failed:
+        raise UserError(
+            f"{len(failed)} of {len(outcomes)} runs failed (logs in {sweeps.bookkeeping(loaded.out)})"
+        )
+
+
+def _sweep_status(spec) -> None:  # noqa: ANN001 - a SweepSpec
+    states = sweeps.states(spec)
+    counts = {state: sum(value == state for value in states.values()) for state in sweeps.STATES}
+    table = Table(title=f"{spec.name}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n))
+    for column in ("run", "state", "test success", "note"):
+        table.add_column(column)
+    for run in spec.runs:
+        state, note, success = states[run.id], "", "-"
+        if state == "done":
+            success = f"{RunDirectory(run.directory).read_summary()['test']['success_rate']:.3f}"
+        elif state == "failed":
+            record = sweeps.read_failure(spec.out, run) or {}
+            note = str(record.get("error", "")).splitlines()[0][:100] if record.get("error") else ""
+        elif state in ("resumable", "running"):
+            rows = (
+                RunDirectory(run.directory).read_rows() if (run.directory / "metrics.csv").is_file() else []
+            )
+            note = f"{len(rows)} iterations logged"
+        table.add_row(run.id, state, success, note)
+    Console(width=None if sys.stdout.isatty() else 160).print(table)
 
 
 def main() -> None:

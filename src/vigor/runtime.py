@@ -84,7 +84,8 @@ class PhaseTimer:
 # ---------------------------------------------------------------------------------------------- stopping
 #: The signal that asked the running training to stop at its next safe point (0: none).
 _stop_signal = 0
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+#: SIGUSR1 is the usual notice before a cluster's time limit or a preemption (``sbatch --signal=USR1@90``).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)
 
 
 def stop_requested() -> int:
@@ -102,9 +103,10 @@ def _request_stop(number: int, frame: object) -> None:
 
 @contextlib.contextmanager
 def stop_at_safe_points() -> Iterator[None]:
-    """While the block runs, SIGTERM (a cluster's notice before its time limit) and SIGINT (Ctrl-C) only
-    set :func:`stop_requested`; the training loops check it at their safe points. A second signal stops at
-    once. Outside the main thread (where handlers cannot be set) nothing changes."""
+    """While the block runs, SIGTERM and SIGUSR1 (a cluster's notices before a time limit or preemption)
+    and SIGINT (Ctrl-C) only set :func:`stop_requested`; the training loops check it at their safe
+    points. A second signal stops at once. Outside the main thread (where handlers cannot be set)
+    nothing changes."""
     global _stop_signal
     _stop_signal = 0
     try:

@@ -72,7 +72,8 @@ class EnvBatch:
         contexts: ``[n, c]`` contexts to draw from (default: the task's sampler).
         normalize_actions: actions in ``[-1, 1]``, scaled by the episodes' action bound before they are
             applied (Stable-Baselines3 recommends normalised action spaces); else in the task's units.
-        options: the episodes' options (``descriptor``, ``target_encoding``, ``online``, ``action_bound``).
+        options: the episodes' options (``descriptor``, ``target_encoding``, ``joint_state``, ``online``,
+            ``action_bound``).
     """
 
     def __init__(

@@ -15,7 +15,12 @@ ProMP trajectory, whose first position lies a little off the start, is reproduce
 differences. One frame is::
 
     [descriptors of the current step (task.descriptors of q_0..q_t, last step), t / T,
-     (none, target 1, target 2) one-hot of the target last reached (option target_encoding)]
+     (none, target 1, target 2) one-hot of the target last reached (option target_encoding),
+     q_t and the context (option joint_state)]
+
+The paper's observation is the first two parts (appendix B.2); it does not show the arm's configuration,
+so two states with the same distances and speeds look alike. ``joint_state`` makes the observation a
+Markov state (for experiments and for the behaviour test of BC(S)), not the paper's setting.
 
 where ``t`` counts the steps done; the frame after reset describes the start configuration alone (for the
 ``geometric`` descriptors: its distances to both targets and zero velocity and acceleration terms).
@@ -165,16 +170,27 @@ class ReacherEpisodes(Episodes):
             (radius ``task.target_radius``) the end effector was in most recently (target 2 where it is
             in both).
         action_bound: the bound of the increments (rad per step).
+        joint_state: append the joint configuration ``q_t`` (the start configuration after reset) and the
+            context to every frame.
     """
 
-    def __init__(self, task: Task, num_envs: int, target_encoding: bool = False, action_bound: float = 1.0):
+    def __init__(
+        self,
+        task: Task,
+        num_envs: int,
+        target_encoding: bool = False,
+        action_bound: float = 1.0,
+        joint_state: bool = False,
+    ):
         super().__init__(task, num_envs, action_bound)
         if target_encoding and not isinstance(task, TwoTargetReacher):
             raise ValueError(f"target_encoding needs a two-target reacher, not {task.name}")
         self.target_encoding = target_encoding
+        self.joint_state = joint_state
         self.start = task.promp.start_position
         self.action_size = task.promp.num_dof
-        self.observation_size = task.num_features + 1 + (3 if target_encoding else 0)
+        state_size = self.action_size + task.context_dim if joint_state else 0
+        self.observation_size = task.num_features + 1 + (3 if target_encoding else 0) + state_size
         self.last_target = np.zeros(num_envs, dtype=np.int64)  # 0: none, 1 or 2: that target
 
     def actions_of(self, trajectories: np.ndarray) -> np.ndarray:
@@ -202,6 +218,8 @@ class ReacherEpisodes(Episodes):
             inside = distances <= self.task.target_radius  # [N, 2]
             self.last_target = np.where(inside[:, 1], 2, np.where(inside[:, 0], 1, self.last_target))
             parts.append(np.eye(3)[self.last_target])
+        if self.joint_state:
+            parts += [so_far[:, -1], self.contexts]
         return np.concatenate(parts, axis=1)
 
 
@@ -275,6 +293,7 @@ def make_episodes(
     target_encoding: bool = False,
     online: bool = False,
     action_bound: float | None = None,
+    joint_state: bool = False,
 ) -> Episodes:
     """The episodes of ``task``.
 
@@ -286,6 +305,7 @@ def make_episodes(
             task object's own).
         target_encoding: reachers: append the one-hot of the target reached last.
         online: Box Pusher: features relative to the simulated box (its ``online`` descriptors).
+        joint_state: reachers: append the joint configuration and the context (not the paper's).
         action_bound: bound of the action space (default :data:`ACTION_BOUNDS`, else 1).
     """
     name = task if isinstance(task, str) else task.name
@@ -293,7 +313,7 @@ def make_episodes(
         raise ValueError(f"descriptor={descriptor!r} differs from the given task's {task.descriptor!r}")
     bound = ACTION_BOUNDS.get(name, 1.0) if action_bound is None else action_bound
     if name == BoxPusher.name:
-        if descriptor not in (None, "geometric", "online") or target_encoding:
+        if descriptor not in (None, "geometric", "online") or target_encoding or joint_state:
             raise ValueError("the Box Pusher takes online=True for its online descriptors, no other option")
         box = get_task(name) if isinstance(task, str) else task
         online = online or box.descriptor == "online" or descriptor == "online"
@@ -301,4 +321,6 @@ def make_episodes(
     if online:
         raise ValueError(f"online is a Box Pusher option, not one of {name}")
     task = get_task(name, descriptor or "geometric") if isinstance(task, str) else task
-    return ReacherEpisodes(task, num_envs, target_encoding=target_encoding, action_bound=bound)
+    return ReacherEpisodes(
+        task, num_envs, target_encoding=target_encoding, action_bound=bound, joint_state=joint_state
+    )

@@ -31,8 +31,8 @@ class VigorEnv(gymnasium.Env):
         contexts: ``[n, c]`` contexts to draw episodes from (default: the task's sampler).
         dtype: ``float32`` (default) or ``float64``, of observations and actions.
         render_mode: only ``None`` (the tasks' figures draw trajectories, see ``info["trajectory"]``).
-        options: ``descriptor``, ``target_encoding`` (reachers), ``online`` (Box Pusher), ``action_bound``,
-            ``normalize_actions`` (:class:`~vigor.envs.batch.EnvBatch`).
+        options: ``descriptor``, ``target_encoding`` and ``joint_state`` (reachers), ``online`` (Box Pusher),
+            ``action_bound``, ``normalize_actions`` (:class:`~vigor.envs.batch.EnvBatch`).
 
     Spaces: actions ``Box(-bound, bound, [A])``, observations ``Box(-inf, inf, [k F])``.
     """

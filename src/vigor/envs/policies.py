@@ -89,7 +89,7 @@ class MixturePolicy(ActorCriticPolicy):
         K, A = self.num_components, self.action_space.shape[0]
         latent = self.mlp_extractor.latent_dim_pi
         self.action_net = nn.Linear(latent, K * A + (K if self.train_weights else 0))
-        self.log_std = nn.Parameter(torch.zeros(K, A))
+        self.log_std = nn.Parameter(torch.full((K, A), float(self.log_std_init)))
         if self.ortho_init:
             self.init_weights(self.action_net, gain=0.01)  # near-equal means and weights at the start
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)

@@ -58,6 +58,8 @@ class StateBCConfig:
     learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
     batch_size: Annotated[int, Range(1, 1_000_000)] = 128  #: at most the number of transitions
     entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
+    #: the initial log standard deviation of the Gaussians (SB3's log_std_init; normalised action units)
+    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
     epochs: Annotated[int, Range(1, 100_000_000)] = 3000  #: passes over the expert transitions
     actions: ActionChoice = "sample"  #: evaluation: draw actions from the Gaussians, or take their means
 
@@ -105,6 +107,7 @@ class StateBC(Method):
             "lr_schedule": lambda _: bc.learning_rate,
             "net_arch": dict(pi=[bc.width] * bc.layers, vf=[]),
             "activation_fn": torch.nn.Tanh,
+            "log_std_init": bc.log_std_init,
         }
         if self.name == "bc-s":
             policy = ActorCriticPolicy(**kwargs)

@@ -42,6 +42,7 @@ class EnvConfig:
 
     frame_stack: Annotated[int, Range(1, 5)] = 1
     target_encoding: bool = False  #: reachers only
+    joint_state: bool = False  #: reachers only: also observe q_t and the context (not the paper's)
     online: bool = False  #: Box Pusher only
 
 
@@ -63,9 +64,11 @@ def env_options(env: EnvConfig, task: Task) -> dict[str, Any]:
         if env.online:
             raise UserError("env.online: only the Box Pusher has online descriptors")
         options["target_encoding"] = env.target_encoding
+        options["joint_state"] = env.joint_state
     else:
-        if env.target_encoding:
-            raise UserError(f"env.target_encoding: only the reachers encode targets, not {task.name}")
+        if env.target_encoding or env.joint_state:
+            key = "target_encoding" if env.target_encoding else "joint_state"
+            raise UserError(f"env.{key}: a reacher option, not one of {task.name}")
         options["online"] = env.online
     return options
 

@@ -1,0 +1,40 @@
+"""One attempt at one run of a sweep, as its own process (what the local launcher starts)::
+
+    python -m vigor.experiments.worker SPEC OUT RUN_ID
+
+Exit status 0 when the run is done, 2 with one line on stderr for bad input (recorded as the run's
+failure), 128 + the signal's number when a signal stopped it at a safe point (its checkpoint on disk).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from vigor.errors import RunInterrupted, UserError
+from vigor.experiments.spec import load_spec
+from vigor.experiments.sweep import attempt_in_process
+from vigor.runtime import configure_threads
+
+
+def main(argv: list[str] | None = None) -> int:
+    spec_path, out, run_id = argv if argv is not None else sys.argv[1:]
+    configure_threads()
+    try:
+        spec = load_spec(spec_path, Path(out))
+        runs = {run.id: run for run in spec.runs}
+        if run_id not in runs:
+            raise UserError(f"{spec_path}: has no run {run_id}")
+        outcome = attempt_in_process(spec.out, runs[run_id])
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except RunInterrupted as stop:
+        print(str(stop), file=sys.stderr)
+        return 128 + stop.signal_number
+    print(f"{run_id}: {outcome}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
