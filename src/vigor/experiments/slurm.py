@@ -83,13 +83,13 @@ def submit_slurm(spec: SweepSpec, settings: dict[str, Any], runs: list[SweepRun]
     if not runs:
         return []
     folder = bookkeeping(spec.out) / "slurm" / "%j"
-    executor = submitit.AutoExecutor(folder=folder, cluster="slurm")
+    # only time-limit requeues count against max_num_timeout; preemptions are unlimited
+    executor = submitit.AutoExecutor(folder=folder, cluster="slurm", slurm_max_num_timeout=100)
     parameters: dict[str, Any] = {
         "timeout_min": settings["time_min"],
         "mem_gb": settings["mem_gb"],
         "cpus_per_task": settings["cpus_per_task"],
         "slurm_array_parallelism": settings["array_parallelism"],
-        "slurm_max_num_timeout": 100,
         "name": f"vigor-{spec.name}",
     }
     if settings.get("partition"):

@@ -163,7 +163,13 @@ def _grid_runs(grid: Any, where: str, base: Path, root: Path, common: list[str])
             f"{where}: unknown key {sorted(unknown)[0]!r} (tasks, methods, seeds, demos, variants, set)"
         )
     common = [*common, *_overrides(grid.get("set", []), f"{where}: set")]
-    tasks = [task_spec(_text(t, f"{where}: tasks")).name for t in _list(grid.get("tasks"), f"{where}: tasks")]
+    try:
+        tasks = [
+            task_spec(_text(t, f"{where}: tasks")).name for t in _list(grid.get("tasks"), f"{where}: tasks")
+        ]
+    except UserError as error:
+        message = str(error) if str(error).startswith(where) else f"{where}: {error}"
+        raise UserError(message) from None
     methods = [_text(m, f"{where}: methods") for m in _list(grid.get("methods"), f"{where}: methods")]
     seeds = _seeds(grid.get("seeds", [0]), f"{where}: seeds")
     variants = grid.get("variants", {"default": []})

@@ -1,0 +1,242 @@
+"""Sweeps: specs, the local process pool (a killed run resumes, finished runs never rerun, failures are
+recorded) and the Slurm launcher against a real single-node cluster (scripts/local-slurm.sh)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vigor.experiments import sweep as sweeps
+from vigor.experiments.spec import load_spec, shipped_specs
+from vigor.runs import RunDirectory
+
+SMALL_VIGOR = [
+    "policy.samples_per_component=400", "evaluation.samples_per_component=10", "data.num_train_contexts=3",
+    "data.num_test_contexts=2", "policy.num_components=2", "discriminator.num_discriminators=2",
+    "discriminator.max_epochs=5",
+]  # fmt: skip
+SMALL_BC = ["bc.epochs=200", "evaluation.samples_per_component=10", "data.num_train_contexts=3",
+            "data.num_test_contexts=2"]  # fmt: skip
+
+
+def write_spec(folder: Path, vigor_iterations: int = 8, **extra) -> Path:
+    """2 methods x 2 seeds, a few iterations each."""
+    spec = {
+        "name": "small",
+        "out": str(folder / "out"),
+        "grids": [
+            {"tasks": ["planar-reacher"], "methods": ["vigor"], "seeds": [0, 1],
+             "set": [f"iterations={vigor_iterations}", *SMALL_VIGOR]},
+            {"tasks": ["planar-reacher"], "methods": ["bc-t"], "seeds": [0, 1], "set": SMALL_BC},
+        ],
+        **extra,
+    }  # fmt: skip
+    path = folder / "small.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+def vigor_cli(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vigor.cli", *args], capture_output=True, text=True, **kwargs
+    )
+
+
+def summary_without_time(directory: Path) -> dict:
+    summary = json.loads((directory / "summary.json").read_text())
+    summary.pop("wall_time_s")
+    return summary
+
+
+def test_spec_names_every_run_by_its_coordinates(tmp_path):
+    spec = load_spec(write_spec(tmp_path))
+    assert [run.id for run in spec.runs] == [
+        "planar-reacher/vigor/default/seed0", "planar-reacher/vigor/default/seed1",
+        "planar-reacher/bc-t/default/seed0", "planar-reacher/bc-t/default/seed1",
+    ]  # fmt: skip
+    assert spec.runs[1].directory == tmp_path / "out" / "planar-reacher" / "vigor" / "default" / "seed1"
+    config = spec.runs[1].config()
+    assert (config.seed, config.iterations, config.policy.num_components) == (1, 8, 2)
+    assert [run.directory for run in load_spec(write_spec(tmp_path)).runs] == [r.directory for r in spec.runs]
+
+
+def test_shipped_specs_hold_the_papers_grids():
+    specs = {name: load_spec(name) for name in shipped_specs()}
+    assert set(specs) >= {"figure6", "figure11", "ablations-planar-vigor", "ablations-panda-vigor",
+                          "ablations-planar-drex", "ablations-panda-drex"}  # fmt: skip
+    assert len(specs["figure6"].runs) == 2 * 7 * 5
+    assert len(specs["figure11"].runs) == 7 * 5
+    variants = {run.variant for run in specs["ablations-planar-vigor"].runs}
+    assert {"default", "angles", "jointwise", "raw", "mlp", "lstm", "trajectory-loss"} <= variants
+    lstm = next(r for r in specs["ablations-planar-vigor"].runs if r.variant == "lstm").config()
+    assert lstm.discriminator.architecture == "lstm"
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"grids": [{"tasks": ["planar-reacher"], "methods": ["vigor"], "seeds": [-1]}]}, "seeds"),
+        (
+            {"grids": [{"tasks": ["planar-reacher"], "methods": ["vigor"], "colour": 1}]},
+            "unknown key 'colour'",
+        ),
+        ({"grids": [{"tasks": ["planar-reacher"], "methods": ["vigor"], "set": ["policy.nope=1"]}]}, "nope"),
+        ({"grids": [{"tasks": ["no-such-task"], "methods": ["vigor"]}]}, "no-such-task"),
+        ({"grids": []}, "grids"),
+        ({"slurm": {"mem_gb": 0}}, "mem_gb"),
+    ],
+)
+def test_bad_spec_is_one_line_naming_the_file(tmp_path, change, message):
+    path = write_spec(tmp_path)
+    values = {**yaml.safe_load(path.read_text()), **change}
+    path.write_text(yaml.safe_dump(values))
+    result = vigor_cli("sweep", str(path), "--dry-run")
+    assert result.returncode == 2, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and str(path) in result.stderr
+    assert message in result.stderr
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def _worker_pid(run_id: str) -> int | None:
+    found = subprocess.run(
+        ["pgrep", "-f", f"vigor.experiments.worker .* {run_id}$"], capture_output=True, text=True
+    )
+    pids = [int(pid) for pid in found.stdout.split()]
+    return pids[0] if pids else None
+
+
+def test_local_pool_survives_a_killed_run_and_resumes_it(tmp_path):
+    path = write_spec(tmp_path, vigor_iterations=12)
+    spec = load_spec(path)
+    victim = spec.runs[0]
+    sweep = subprocess.Popen([sys.executable, "-m", "vigor.cli", "sweep", str(path), "--jobs", "2"],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    metrics = victim.directory / "metrics.csv"
+    _wait_for(lambda: metrics.is_file() and len(metrics.read_text().splitlines()) >= 4, 120, "3 iterations")
+    pid = _worker_pid(victim.id)
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    output, _ = sweep.communicate(timeout=300)
+    assert sweep.returncode == 2, output  # one run failed
+    states = sweeps.states(spec)
+    assert states[victim.id] == "failed"
+    assert all(state == "done" for run_id, state in states.items() if run_id != victim.id), states
+    assert (victim.directory / "checkpoints" / "state.pt").is_file()
+    record = sweeps.read_failure(spec.out, victim)
+    assert record["returncode"] == -signal.SIGKILL
+    finished = {run.id: (run.directory / "summary.json").stat().st_mtime_ns for run in spec.runs[1:]}
+    killed_rows = len(RunDirectory(victim.directory).read_rows())
+    assert 3 <= killed_rows < 12
+
+    again = vigor_cli("sweep", str(path), "--jobs", "2")
+    assert again.returncode == 0, again.stderr
+    assert f"{victim.id}: resumed" in again.stderr
+    assert again.stderr.count(": started") == 1  # nothing that finished ran again
+    assert {run.id: (run.directory / "summary.json").stat().st_mtime_ns for run in spec.runs[1:]} == finished
+    assert set(sweeps.states(spec).values()) == {"done"}
+    assert sweeps.read_failure(spec.out, victim) is None
+    assert [int(row["iteration"]) for row in RunDirectory(victim.directory).read_rows()] == list(range(12))
+    status = vigor_cli("sweep", "status", str(path))
+    assert status.returncode == 0 and "4 done" in status.stdout
+
+
+def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
+    path = write_spec(tmp_path, vigor_iterations=2)
+    values = yaml.safe_load(path.read_text())
+    values["grids"][1]["demos"] = str(tmp_path / "missing.npz")
+    path.write_text(yaml.safe_dump(values))
+    spec = load_spec(path)
+    result = vigor_cli("sweep", str(path), "--jobs", "2")
+    assert result.returncode == 2
+    states = sweeps.states(spec)
+    assert [states[run.id] for run in spec.runs] == ["done", "done", "failed", "failed"]
+    record = sweeps.read_failure(spec.out, spec.runs[2])
+    assert "missing.npz" in record["error"] and Path(record["log"]).is_file()
+    status = vigor_cli("sweep", "status", str(path))
+    assert "2 done, 2 failed" in status.stdout and "missing.npz" in status.stdout
+
+
+def test_a_run_of_another_config_is_never_overwritten(tmp_path):
+    path = write_spec(tmp_path, vigor_iterations=2)
+    spec = load_spec(path)
+    sweeps.execute(spec.out, spec.runs[2])
+    values = yaml.safe_load(path.read_text())
+    values["grids"][1]["set"] = [*SMALL_BC[1:], "bc.epochs=100"]
+    path.write_text(yaml.safe_dump(values))
+    changed = load_spec(path)
+    assert sweeps.run_state(changed.out, changed.runs[2]) == "stale"
+    assert changed.runs[2] not in sweeps.todo(changed)
+    with pytest.raises(sweeps.UserError, match="another config"):
+        sweeps.execute(changed.out, changed.runs[2])
+
+
+# ------------------------------------------------------------------------------------------- Slurm
+def _slurm_available() -> str | None:
+    """Why the Slurm test cannot run, or None."""
+    if shutil.which("sbatch") is None:
+        return "no sbatch: start a local cluster with `sudo scripts/local-slurm.sh start`"
+    if importlib_missing("submitit"):
+        return "submitit is not installed (pip install 'vigor[slurm]')"
+    try:
+        states = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired) as error:
+        return f"sinfo failed: {error}"
+    if states.returncode != 0 or not any(s in states.stdout for s in ("idle", "mixed", "allocated")):
+        return f"no Slurm node is up (sinfo: {states.stdout.strip() or states.stderr.strip()})"
+    return None
+
+
+def importlib_missing(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is None
+
+
+def _job_log(spec, job_id: str) -> str:
+    """submitit's logs of a job (every start of it)."""
+    return "".join(p.read_text() for p in (spec.out / ".sweep" / "slurm").rglob(f"{job_id}_*_log.*"))
+
+
+def test_slurm_sweep_survives_a_preemption(tmp_path):
+    reason = _slurm_available()
+    if reason:
+        pytest.skip(reason)
+    from vigor.experiments import slurm
+
+    path = write_spec(tmp_path, vigor_iterations=20)
+    spec = load_spec(path)
+    jobs = slurm.submit_slurm(spec, slurm.slurm_settings(spec, {"mem_gb": 2, "time_min": 20}))
+    assert len(jobs) == 4
+    victim, job = spec.runs[0], jobs[0]
+    metrics = victim.directory / "metrics.csv"
+    _wait_for(lambda: metrics.is_file() and len(metrics.read_text().splitlines()) >= 4, 180, "3 iterations")
+    # the notice before a preemption; scancel may report "can not be altered now" for the batch step
+    # while it signals the job step, so the test checks for the requeue instead of the exit status
+    subprocess.run(["scancel", "--signal=USR1", job.job_id], capture_output=True)
+    _wait_for(lambda: "Requeued job" in _job_log(spec, job.job_id), 120, "the requeue")
+    assert not (victim.directory / "summary.json").exists()
+    stopped_rows = len(RunDirectory(victim.directory).read_rows())
+    # Slurm holds a requeued job for about two minutes; release it now (fails if it already started)
+    subprocess.run(["scontrol", "update", f"JobId={job.job_id}", "StartTime=now"], capture_output=True)
+    _wait_for(lambda: set(sweeps.states(spec).values()) == {"done"}, 300, "every run")
+    assert 3 <= stopped_rows < 20
+
+    reference = load_spec(path, tmp_path / "uninterrupted")
+    sweeps.execute(reference.out, reference.runs[0])
+    assert summary_without_time(victim.directory) == summary_without_time(reference.runs[0].directory)
