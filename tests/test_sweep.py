@@ -3,6 +3,7 @@ recorded) and the Slurm launcher against a real single-node cluster (scripts/loc
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -170,6 +171,23 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     assert "missing.npz" in record["error"] and Path(record["log"]).is_file()
     status = vigor_cli("sweep", "status", str(path))
     assert "2 done, 2 failed" in status.stdout and "missing.npz" in status.stdout
+
+    # the figures draw what is done and name what is not (the sweep noted its spec under its root)
+    for figure in ("figure6", "ablations-planar-vigor"):
+        drawn = vigor_cli("reproduce", figure, "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig"))
+        assert drawn.returncode == 0, drawn.stderr
+        assert "2 runs are not done" in drawn.stderr
+        assert (tmp_path / "fig" / f"{figure}.png").stat().st_size > 10_000
+        with (tmp_path / "fig" / f"{figure}.csv").open() as handle:
+            rows = list(csv.DictReader(handle))
+        assert [row["missing_run"] for row in rows if row["missing_run"]] == [r.id for r in spec.runs[2:]]
+        vigor_row = next(row for row in rows if row["method"] == "vigor")
+        assert vigor_row["runs_done"] == "2"
+        best = [
+            sweeps.RunDirectory(r.directory).read_summary()["test"]["success_rate"] for r in spec.runs[:2]
+        ]
+        column = "mean" if figure == "figure6" else "best"
+        assert float(vigor_row[column]) == pytest.approx(sum(best) / 2, abs=1e-4)
 
 
 def test_a_run_of_another_config_is_never_overwritten(tmp_path):

@@ -31,7 +31,7 @@ from vigor.demos.dataset import load_dataset  # noqa: E402
 from vigor.demos.original import import_original  # noqa: E402
 from vigor.errors import RunInterrupted, UserError  # noqa: E402
 from vigor.evaluation import evaluate_expert  # noqa: E402
-from vigor.experiments import slurm  # noqa: E402
+from vigor.experiments import figures, slurm  # noqa: E402
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec, parse_slurm  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
@@ -345,6 +345,26 @@ def sweep(
         raise UserError(
             f"{len(failed)} of {len(outcomes)} runs failed (logs in {sweeps.bookkeeping(loaded.out)})"
         )
+
+
+@app.command()
+@user_errors
+def reproduce(
+    figure: Annotated[
+        str, typer.Argument(help="figure6, figure11 or ablations-<planar|panda>-<vigor|drex>.")
+    ],
+    sweep_dir: Annotated[
+        Path | None, typer.Option(help="The sweep's output root (default: the spec's).")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Folder for the PNG and CSV (default SWEEP_DIR/figures).")
+    ] = None,
+) -> None:
+    """Draw one of the paper's figures from a sweep's runs (PNG, and its numbers as CSV)."""
+    drawn = figures.reproduce(figure, sweep_dir, out)
+    console.print(f"figure: {drawn.png}\nnumbers: {drawn.csv}")
+    if drawn.missing:
+        console.print(f"note: {len(drawn.missing)} runs are not done: {', '.join(drawn.missing)}")
 
 
 def _sweep_status(spec) -> None:  # noqa: ANN001 - a SweepSpec

@@ -22,7 +22,7 @@ from typing import Any
 
 from vigor.errors import RunInterrupted, UserError
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
-from vigor.experiments.sweep import attempt_in_process, bookkeeping, todo
+from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_spec, todo
 from vigor.runtime import configure_threads
 
 #: Defaults of the Slurm settings (a spec's ``slurm`` mapping and the command line override them).
@@ -80,6 +80,7 @@ def submit_slurm(spec: SweepSpec, settings: dict[str, Any], runs: list[SweepRun]
     except ImportError as error:
         raise UserError(f"--launcher slurm needs submitit (pip install 'vigor[slurm]'): {error}") from None
     runs = todo(spec) if runs is None else runs
+    record_spec(spec)
     if not runs:
         return []
     folder = bookkeeping(spec.out) / "slurm" / "%j"

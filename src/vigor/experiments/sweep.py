@@ -43,6 +43,24 @@ def bookkeeping(root: Path) -> Path:
     return Path(root) / ".sweep"
 
 
+def record_spec(spec: SweepSpec) -> None:
+    """Note which spec file made the sweep under its output root (``vigor reproduce`` reads it)."""
+    folder = bookkeeping(spec.out)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "sweep.json").write_text(
+        json.dumps({"spec": str(spec.file.resolve()), "name": spec.name}) + "\n"
+    )
+
+
+def recorded_spec(root: Path) -> Path | None:
+    """The spec file that made the sweep under ``root``, if it noted one and the file still exists."""
+    try:
+        path = Path(json.loads((bookkeeping(root) / "sweep.json").read_text())["spec"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return path if path.is_file() else None
+
+
 def log_file(root: Path, run: SweepRun) -> Path:
     return bookkeeping(root) / "logs" / f"{_flat(run.id)}.log"
 
@@ -168,6 +186,7 @@ def run_local(
     """Run every run still to do, ``jobs`` worker processes at a time (default: the number of cores);
     returns each attempted run's outcome (``finished``, ``resumed``, ``failed (...)``) by id."""
     runs = todo(spec)
+    record_spec(spec)
     jobs = max(1, jobs or os.cpu_count() or 1)
     outcomes: dict[str, str] = {}
 
