@@ -142,6 +142,31 @@ def test_target_encoding_follows_the_last_target_reached():
     assert inside[:, 0].any() and np.argmax(encodings[-1]) == 2  # a demonstration visits both targets
 
 
+@pytest.mark.parametrize("task_name", ["planar-reacher", "panda-reacher"])
+def test_joint_state_observes_the_configuration_and_the_context(task_name):
+    trajectory, context = _demo(task_name)
+    task = get_task(task_name)
+    plain = VigorEnv(task_name, dtype=np.float64)
+    env = VigorEnv(task_name, joint_state=True, dtype=np.float64)
+    dof = task.promp.num_dof
+    assert env.observation_space.shape[0] == plain.observation_space.shape[0] + dof + task.context_dim
+    observation, _ = env.reset(options={"context": context})
+    first, _ = plain.reset(options={"context": context})
+    np.testing.assert_array_equal(
+        observation[-dof - task.context_dim : -task.context_dim], task.promp.start_position
+    )
+    for t, action in enumerate(env.batch.actions_of(trajectory[None])[0]):
+        observation = env.step(action)[0]
+        first = plain.step(action)[0]
+        np.testing.assert_allclose(
+            observation[-dof - task.context_dim : -task.context_dim], trajectory[t], atol=1e-12
+        )
+        np.testing.assert_array_equal(observation[-task.context_dim :], context)
+        np.testing.assert_array_equal(observation[: len(first)], first)  # the paper's part is unchanged
+    with pytest.raises(ValueError, match="Box Pusher"):
+        VigorEnv("box-pusher", joint_state=True)
+
+
 @pytest.mark.parametrize(
     ("task_name", "options"),
     [("planar-reacher", {}), ("panda-reacher", {"frame_stack": 2, "target_encoding": True})],

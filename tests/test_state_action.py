@@ -152,9 +152,10 @@ def test_gail_discriminator_separates_expert_from_random_policy(tmp_path):
 
 
 @pytest.mark.xfail(
-    reason="open: with 300 epochs BC(S) fits the expert actions to a median error of about 40 % and reaches "
-    "no train context closed loop (success 0.0, distance 1.2); the descriptor observations do not show the "
-    "arm's configuration, so errors compound",
+    reason="open (docs/decisions.md, 'BC(S) closed loop'): BC(S) fits the expert actions (median error 15 % "
+    "after 1500 epochs, also with the joint configuration and context observed) but compounding errors take "
+    "it off the demonstrations: deviations of 0.01 rad at step 0 grow to 0.5 rad by step 9, also for an MLP "
+    "regressed on normalised inputs to a median error of 0.0016 rad; success 0.0-0.67 on the train contexts",
     strict=False,
 )
 def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
@@ -163,7 +164,7 @@ def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
         "planar-reacher", "bc-s",
         overrides=[f"data.demos={path}", f"data.demos_per_context={demos}", "bc.epochs=300",
                    "bc.batch_size=32", "bc.learning_rate=3e-3", "evaluation.samples_per_component=4",
-                   "bc.actions=mean"],
+                   "bc.actions=mean", "env.joint_state=true", "bc.log_std_init=-4"],
     )  # fmt: skip
     task, data = prepare(config)
     method = METHODS["bc-s"](config, task, data)
@@ -178,3 +179,13 @@ def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
     row, splits = method.evaluate(0)
     print("closed loop, train contexts", {k: v for k, v in row.items() if k.startswith("train/")})
     assert row["train/success_rate"] == 1.0
+
+
+def test_log_std_init_sets_the_initial_spread_of_both_policies(tmp_path):
+    for method in ("bc-s", "bcgmm-s"):
+        config = resolve_config("planar-reacher", method, overrides=["bc.log_std_init=-3", "bc.epochs=1"])
+        task, data = prepare(config)
+        trained = METHODS[method](config, task, data)
+        trained.setup()
+        log_std = trained.trainer.policy.log_std.detach()
+        assert torch.equal(log_std, torch.full_like(log_std, -3.0)), method
