@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -188,6 +189,19 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
         ]
         column = "mean" if figure == "figure6" else "best"
         assert float(vigor_row[column]) == pytest.approx(sum(best) / 2, abs=1e-4)
+    # Figure 7 re-evaluates VIGOR's lowest done seed and names EM+D-REX, which this sweep lacks
+    drawn = vigor_cli("reproduce", "figure7", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig"))
+    assert drawn.returncode == 0, drawn.stderr
+    assert "planar-reacher/drex/default (no seed done)" in drawn.stderr
+    with (tmp_path / "fig" / "figure7.csv").open() as handle:
+        rows = [row for row in csv.DictReader(handle) if row["run"]]
+    assert {row["run"] for row in rows} == {spec.runs[0].id}
+    final = sweeps.RunDirectory(spec.runs[0].directory).read_summary()["test"]["success_rate_per_component"]
+    success = np.array(
+        [[float(r["success_rate"]) for r in rows if r["context"] == c] for c in "01"]
+    )  # [C, K]
+    ranked = np.sort(success, axis=1)[:, ::-1].mean(axis=0)  # per context best first, mean over contexts
+    np.testing.assert_allclose(ranked, final, atol=1e-12)  # the run's own final evaluation, re-evaluated
 
 
 def test_a_run_of_another_config_is_never_overwritten(tmp_path):
@@ -258,3 +272,31 @@ def test_slurm_sweep_survives_a_preemption(tmp_path):
     reference = load_spec(path, tmp_path / "uninterrupted")
     sweeps.execute(reference.out, reference.runs[0])
     assert summary_without_time(victim.directory) == summary_without_time(reference.runs[0].directory)
+
+
+def test_box_pusher_figures_9_and_10_from_a_sweep(tmp_path):
+    small = ["iterations=2", "policy.samples_per_component=200", "evaluation.samples_per_component=2",
+             "data.num_train_contexts=2", "data.num_test_contexts=2", "policy.num_components=2",
+             "discriminator.num_discriminators=1", "discriminator.max_epochs=2"]  # fmt: skip
+    path = tmp_path / "box.yaml"
+    grid = {"tasks": ["box-pusher"], "methods": ["vigor"], "seeds": [0], "set": small}
+    path.write_text(yaml.safe_dump({"name": "box", "out": str(tmp_path / "out"), "grids": [grid]}))
+    assert vigor_cli("sweep", str(path), "--jobs", "1").returncode == 0
+    spec = load_spec(path)
+    for figure, files in (("figure9", ["figure9.png"]), ("figure10", ["figure10.png", "figure10-panda.png"])):
+        drawn = vigor_cli("reproduce", figure, "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig"))
+        assert drawn.returncode == 0, drawn.stderr
+        for name in files:
+            assert (tmp_path / "fig" / name).stat().st_size > 10_000
+        with (tmp_path / "fig" / f"{figure}.csv").open() as handle:
+            rows = [row for row in csv.DictReader(handle) if row["run"]]
+        assert len(rows) == 2 * 2 and all(float(row["distance_to_target"]) >= 0 for row in rows)
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
+        "figure10-panda.png",
+        "figure10.csv",
+        "figure10.png",
+        "figure9.csv",
+        "figure9.png",
+    ]
+    missing = vigor_cli("reproduce", "figure7", "--sweep-dir", str(spec.out))
+    assert missing.returncode == 2 and "no VIGOR or EM+D-REX run" in missing.stderr

@@ -2,18 +2,26 @@
 
 * ``figure6`` / ``figure11``: test success per method (mean over seeds, the spread as the standard
   deviation, every seed as a dot), one panel per task; the Box Pusher adds its train distance to target.
+* ``figure7``: end-effector traces on test contexts of VIGOR's and EM+D-REX's components (means bordered,
+  samples thin) from the lowest seed of each that is done, per reacher of the ``figure6`` sweep;
+* ``figure9`` / ``figure10``: the Box Pusher's final box poses against the targets, and planned against
+  executed rod paths, of VIGOR's lowest done seed of the ``figure11`` sweep (the task's own figures);
 * ``ablations-<task>-<method>`` (Figures 12-15): one bar per variant, split into the ranked components
   (rank 1, the best component, darkest; the mean over seeds of each rank), the best component marked by
   a black line; VIGOR's own setting blue, EM+D-REX's orange, the ablations grey, as in the paper.
 
-Every figure reads only ``summary.json`` files. A run that is not done is named on the figure, in the CSV
+Figures 6, 11 and 12-15 read only ``summary.json`` files; figures 7, 9 and 10 re-evaluate the final
+checkpoint of the run they draw (``vigor.runner.evaluate_run``, the evaluation of its last iteration).
+A run that is not done is named on the figure, in the CSV
 (``missing`` rows) and in the returned list, never silently dropped.
 """
 
 from __future__ import annotations
 
 import csv
+import shutil
 import statistics
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +32,12 @@ import numpy as np
 from vigor.errors import UserError
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec, shipped_specs
 from vigor.experiments.sweep import recorded_spec, summaries
-from vigor.tasks import get_task
+from vigor.runner import evaluate_run
+from vigor.runs import RunDirectory
+from vigor.tasks import get_task, task_spec
+
+#: The shipped spec whose runs a figure draws, where it is not the figure's own name.
+FIGURE_SPECS = {"figure7": "figure6", "figure9": "figure11", "figure10": "figure11"}
 
 #: Method labels as the paper writes them.
 LABELS = {"vigor": "VIGOR", "drex": "EM+D-REX", "bc-t": "BC(T)", "bcgmm-t": "BC-GMM(T)", "bc-s": "BC(S)",
@@ -45,7 +58,7 @@ class Figure:
 
 def figure_names() -> list[str]:
     """Every figure ``vigor reproduce`` draws (one per shipped spec it knows how to draw)."""
-    return [name for name in shipped_specs() if _drawer(name) is not None]
+    return [*(name for name in shipped_specs() if _drawer(name) is not None), *FIGURE_SPECS]
 
 
 def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None) -> Figure:
@@ -57,18 +70,22 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     if drawer is None:
         raise UserError(f"no figure {name!r}; choose from {', '.join(figure_names())}")
     made_by = recorded_spec(Path(sweep_dir)) if sweep_dir is not None else None
-    spec = load_spec(made_by or name, sweep_dir)
+    spec = load_spec(made_by or FIGURE_SPECS.get(name, name), sweep_dir)
     folder = Path(out) if out is not None else spec.out / "figures"
     folder.mkdir(parents=True, exist_ok=True)
     done = summaries(spec)
     missing = [run.id for run in spec.runs if run.id not in done]
     figure = Figure(folder / f"{name}.png", folder / f"{name}.csv", missing)
-    drawer(spec, done, figure)
+    if name in FIGURE_SPECS:
+        figure.missing = []
+        (draw_traces_figure if name == "figure7" else draw_box_figure)(spec, done, figure, name)
+    else:
+        drawer(spec, done, figure)
     return figure
 
 
 def _drawer(name: str) -> Callable[[SweepSpec, dict, Figure], None] | None:
-    if name in ("figure6", "figure11"):
+    if name in ("figure6", "figure11", *FIGURE_SPECS):
         return draw_method_comparison
     if name.startswith("ablations-"):
         return draw_ablations
@@ -88,8 +105,11 @@ def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplo
     seeds: dict[str, list[str]] = {}
     for run_id in figure.missing:
         group, seed = run_id.rsplit("/", 1)
-        seeds.setdefault(group, []).append(seed.removeprefix("seed"))
-    note = "; ".join(f"{group}: seeds {' '.join(found)}" for group, found in seeds.items())
+        if seed.startswith("seed"):
+            seeds.setdefault(f"{group}: seeds", []).append(seed.removeprefix("seed"))
+        else:
+            seeds[run_id] = []
+    note = "; ".join(" ".join([group, *found]) for group, found in seeds.items())
     bottom = 0.0
     if note:
         lines = [note[i : i + 150] for i in range(0, len(note), 150)]
@@ -169,6 +189,71 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
     ax.grid(axis="y", alpha=0.3)
     _finish(fig, figure, f"{spec.name}: ranked components (best: black line), mean over seeds")
     _write_csv(figure, rows)
+
+
+def _lowest_done_seed(spec: SweepSpec, done: dict, task: str, method: str) -> SweepRun | None:
+    runs = sorted((r for r in spec.runs if (r.task, r.method, r.variant) == (task, method, "default")),
+                  key=lambda r: r.seed)  # fmt: skip
+    return next((r for r in runs if r.id in done), None)
+
+
+def _component_rows(run: SweepRun, evaluation, count: int) -> list[dict]:  # noqa: ANN001
+    metrics = evaluation.component_metrics
+    return [{"run": run.id, "context": c, "component": k,
+             **{name: float(values[c, k]) for name, values in metrics.items()}}
+            for c in range(count) for k in range(metrics["success_rate"].shape[1])]  # fmt: skip
+
+
+def draw_traces_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> None:
+    """Figure 7: per reacher, a row of test contexts for VIGOR and one for EM+D-REX."""
+    tasks = [t for t in dict.fromkeys(r.task for r in spec.runs) if t != "box-pusher"]
+    picks = [(task, method, _lowest_done_seed(spec, done, task, method)) for task in tasks
+             for method in ("vigor", "drex")]  # fmt: skip
+    figure.missing = [f"{task}/{method}/default (no seed done)" for task, method, run in picks if run is None]
+    picks = [(task, method, run) for task, method, run in picks if run is not None]
+    if not picks:
+        raise UserError(f"{name}: no VIGOR or EM+D-REX run of {spec.name} is done yet")
+    columns, rows = 3, []
+    fig = plt.figure(figsize=(3.3 * columns, 3.3 * len(picks)))
+    for row, (task, method, run) in enumerate(picks):
+        config, task_object, data, splits = evaluate_run(RunDirectory(run.directory))
+        count = min(columns, len(data.test_contexts))
+        spec_of_task = task_spec(task)
+        projection = spec_of_task.plot_projection
+        axes = [fig.add_subplot(len(picks), columns, row * columns + i + 1, projection=projection)
+                for i in range(count)]  # fmt: skip
+        evaluation = splits["test"]
+        success = evaluation.component_metrics["success_rate"]
+        titles = [f"{LABELS[method]}, {task}, seed {run.seed}\ntest context {i}: success "
+                  + " ".join(f"{s:.2f}" for s in success[i]) for i in range(count)]  # fmt: skip
+        paths = list(evaluation.sample_paths[:count])
+        spec_of_task.draw_policies(
+            task_object, axes, paths, evaluation.mean_paths[:count], data.test_contexts[:count], titles
+        )
+        rows += [{"method": method, **r} for r in _component_rows(run, evaluation, count)]
+    _finish(fig, figure, "end-effector traces: component means (bordered) and their samples")
+    _write_csv(figure, rows)
+
+
+def draw_box_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> None:
+    """Figures 9 and 10: the Box Pusher's own figures of VIGOR's test policies (lowest done seed)."""
+    run = _lowest_done_seed(spec, done, "box-pusher", "vigor")
+    if run is None:
+        raise UserError(f"{name}: no box-pusher/vigor run of {spec.name} is done yet")
+    config, task, data, splits = evaluate_run(RunDirectory(run.directory))
+    with tempfile.TemporaryDirectory() as scratch:  # the task's figures, of which this figure keeps its own
+        written = []
+        for draw in task_spec("box-pusher").figures:
+            written += draw(task, splits["test"], data.test_contexts, Path(scratch), name)
+        kept = (
+            {"_final_poses": ""}
+            if name == "figure9"
+            else {"_executed_stage": "", "_executed_panda": "-panda"}
+        )
+        for part, suffix in kept.items():
+            source = next(path for path in written if part in path.name)
+            shutil.move(source, figure.png.with_name(f"{name}{suffix}.png"))
+    _write_csv(figure, _component_rows(run, splits["test"], len(data.test_contexts)))
 
 
 def _write_csv(figure: Figure, rows: list[dict]) -> None:
