@@ -300,3 +300,14 @@ def test_box_pusher_figures_9_and_10_from_a_sweep(tmp_path):
     ]
     missing = vigor_cli("reproduce", "figure7", "--sweep-dir", str(spec.out))
     assert missing.returncode == 2 and "no VIGOR or EM+D-REX run" in missing.stderr
+
+
+def test_a_run_another_process_holds_is_left_to_it(tmp_path):
+    spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
+    run = spec.runs[2]
+    with RunDirectory(run.directory).lock():  # as another sweep's worker would hold it
+        assert sweeps.run_state(spec.out, run) == "running"
+        assert run not in sweeps.todo(spec)
+        assert sweeps.execute(spec.out, run) == "running elsewhere"
+    assert sweeps.read_failure(spec.out, run) is None
+    assert sweeps.run_state(spec.out, run) == "pending"

@@ -115,9 +115,10 @@ def states(spec: SweepSpec) -> dict[str, State]:
 
 
 def execute(root: Path, run: SweepRun) -> str:
-    """One attempt at ``run`` in this process: ``skipped`` (done), ``finished`` or ``resumed``.
+    """One attempt at ``run`` in this process: ``skipped`` (done), ``running elsewhere`` (another process
+    holds its lock), ``finished`` or ``resumed``.
 
-    Raises ``UserError`` for a stale directory, a run another process holds, or the run's own bad input;
+    Raises ``UserError`` for a stale directory or the run's own bad input;
     ``RunInterrupted`` when a signal stopped it at a safe point (its checkpoint is then on disk).
     """
     directory = RunDirectory(run.directory)
@@ -126,8 +127,8 @@ def execute(root: Path, run: SweepRun) -> str:
         return "skipped"
     if state == "stale":
         raise UserError(f"{run.directory}: holds a finished run of another config; remove it to rerun")
-    if state == "running":
-        raise UserError(f"{run.directory}: another process is running it")
+    if state == "running":  # another sweep (or a cluster job) has it: not this attempt's failure
+        return "running elsewhere"
     started = (directory.path / "config.yaml").is_file()
     if started and not same_config(directory, run):
         raise UserError(f"{run.directory}: holds a started run of another config; remove it to rerun")
