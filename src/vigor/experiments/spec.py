@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,12 @@ class SweepRun:
         return resolve_config(
             self.task, self.method, overrides=list(self.overrides), seed=self.seed, data=demos
         )
+
+    @cached_property
+    def resolved_values(self) -> dict[str, Any]:
+        """The resolved config as plain values, resolved once (what a run directory's config is compared
+        with; the spec's and the packaged files do not change while a sweep runs)."""
+        return self.config().to_dict()
 
 
 @dataclass
@@ -130,7 +137,7 @@ def load_spec(name_or_path: str | Path, out: Path | str | None = None) -> SweepS
             runs.setdefault(run.directory, run)  # a run in two grids runs once
     for run in runs.values():
         try:
-            run.config()
+            run.resolved_values  # noqa: B018 - resolves (and checks) every run's config once
         except UserError as error:
             raise UserError(f"{where}: {run.id}: {error}") from None
     slurm = parse_slurm(values.get("slurm", {}) or {}, f"{where}: slurm")

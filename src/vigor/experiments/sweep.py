@@ -104,7 +104,7 @@ def run_state(root: Path, run: SweepRun) -> State:
 def same_config(directory: RunDirectory, run: SweepRun) -> bool:
     """Whether the run directory was started with ``run``'s resolved config."""
     try:
-        return read_run_config(directory).to_dict() == run.config().to_dict()
+        return read_run_config(directory).to_dict() == run.resolved_values
     except UserError:
         return False
 
