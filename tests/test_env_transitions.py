@@ -13,7 +13,7 @@ from imitation.data import types
 from vigor.config import Config, DataConfig
 from vigor.demos import load_demos
 from vigor.demos.split import split_data
-from vigor.envs import VigorEnv, demonstration_transitions, replay_transitions
+from vigor.envs import EnvBatch, VigorEnv, demonstration_transitions, replay_transitions
 from vigor.tasks import get_task
 
 
@@ -139,3 +139,42 @@ def test_transitions_feed_imitations_behavioural_cloning():
         device="cpu",
     )
     trainer.train(n_batches=3)
+
+
+@pytest.mark.parametrize("task_name", ["planar-reacher", "panda-reacher", "box-pusher"])
+def test_noisy_replays_label_the_way_back_to_the_demonstration(task_name):
+    """Noise injection (DART): the clean replay comes first and equals the plain one; in the noisy replays
+    every recorded action is the one that takes the executed prefix to the plan's next position, and the
+    executed actions differ from it by the injected noise."""
+    task, trajectories, contexts = _demonstrations(task_name, 1)
+    trajectories, contexts = trajectories[:2], contexts[:2]
+    M, T, dof = trajectories.shape
+    plain = replay_transitions(task_name, trajectories, contexts, dtype=np.float64)
+    std, R = 0.05, 3
+    noisy = replay_transitions(
+        task_name, trajectories, contexts, dtype=np.float64, noisy_replays=R, noise_std=std,
+        rng=np.random.default_rng(7),
+    )  # fmt: skip
+    assert len(noisy) == (1 + R) * M * T and noisy.contexts.shape == ((1 + R) * M, contexts.shape[1])
+    np.testing.assert_allclose(noisy.trajectories[:M], plain.trajectories, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(noisy.acts[: M * T], plain.acts, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(noisy.obs[: M * T], plain.obs, rtol=0, atol=1e-9)
+    executed = noisy.trajectories  # [(1 + R) M, T, dof]
+    plans = np.tile(trajectories, (1 + R, 1, 1))
+    assert np.abs(executed[M:] - plans[M:]).max() > 10 * 1e-9  # the noise moved the episodes
+    episodes = EnvBatch(task_name, 1).episodes  # task units, as replay_transitions without normalising
+    labels = noisy.acts.reshape((1 + R) * M, T, -1)
+    for t in range(T):
+        towards_plan = np.concatenate((executed[:, :t], plans[:, t : t + 1]), axis=1)
+        np.testing.assert_allclose(labels[:, t], episodes.actions_of(towards_plan)[:, t], rtol=0, atol=1e-9)
+    taken = episodes.actions_of(executed)  # the actions executed
+    noise = (taken - labels)[M:]
+    assert np.abs(noise.mean()) < 4 * std / np.sqrt(noise.size)
+    assert 0.8 * std < noise.std() < 1.2 * std
+    again = replay_transitions(
+        task_name, trajectories, contexts, dtype=np.float64, noisy_replays=R, noise_std=std,
+        rng=np.random.default_rng(7),
+    )  # fmt: skip
+    np.testing.assert_array_equal(again.acts, noisy.acts)
+    with pytest.raises(ValueError, match="generator"):
+        replay_transitions(task_name, trajectories, contexts, noisy_replays=1, noise_std=std)

@@ -16,6 +16,7 @@ pytest.importorskip("imitation")
 from vigor.cli import app  # noqa: E402
 from vigor.demos.builtin import builtin_dataset  # noqa: E402
 from vigor.demos.dataset import save_dataset  # noqa: E402
+from vigor.errors import UserError  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.state_action import imitation_logger  # noqa: E402
 from vigor.runner import prepare, resolve_config, train  # noqa: E402
@@ -151,34 +152,72 @@ def test_gail_discriminator_separates_expert_from_random_policy(tmp_path):
     assert method.discriminator_accuracy(expert, other) > 0.9
 
 
-@pytest.mark.xfail(
-    reason="open (docs/decisions.md, 'BC(S) closed loop'): BC(S) fits the expert actions (median error 15 % "
-    "after 1500 epochs, also with the joint configuration and context observed) but compounding errors take "
-    "it off the demonstrations: deviations of 0.01 rad at step 0 grow to 0.5 rad by step 9, also for an MLP "
-    "regressed on normalised inputs to a median error of 0.0016 rad; success 0.0-0.67 on the train contexts",
-    strict=False,
-)
-def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
-    path, demos = _mode_dataset(tmp_path, {0})
+#: Settings of the behaviour tests: the observation holds q_t and the context (a Markov state), 20 noisy
+#: replays per demonstration (DART), evaluation with the components' means; docs/decisions.md says why.
+CLOSED_LOOP = [
+    "bc.epochs=100", "bc.batch_size=256", "bc.learning_rate=3e-3", "bc.log_std_init=-4",
+    "env.joint_state=true", "bc.noisy_replays=20", "bc.noise_std=0.1", "bc.actions=mean",
+    "evaluation.samples_per_component=4",
+]  # fmt: skip
+#: How far (in link lengths, the largest distance over the steps) a closed-loop end-effector path may lie
+#: from the nearest demonstration of its mode; two demonstrations of one mode lie 0.26-1.18 apart.
+PATH_TOLERANCE = 0.75
+
+
+def _closed_loop(tmp_path, method, modes, overrides=()):
+    """Train ``method`` on the built-in planar demonstrations of ``modes``; returns the task, the run's
+    data, the train split's evaluation and the mode of each demonstration of a context."""
+    path, demos = _mode_dataset(tmp_path, modes)
     config = resolve_config(
-        "planar-reacher", "bc-s",
-        overrides=[f"data.demos={path}", f"data.demos_per_context={demos}", "bc.epochs=300",
-                   "bc.batch_size=32", "bc.learning_rate=3e-3", "evaluation.samples_per_component=4",
-                   "bc.actions=mean", "env.joint_state=true", "bc.log_std_init=-4"],
+        "planar-reacher", method, overrides=[f"data.demos={path}", f"data.demos_per_context={demos}",
+                                             *CLOSED_LOOP, *overrides],
     )  # fmt: skip
     task, data = prepare(config)
-    method = METHODS["bc-s"](config, task, data)
-    method.setup()
-    while not method.finished(0):
-        method.update(0, PhaseTimer())
-    policy = method.trainer.policy
-    with torch.no_grad():
-        means = policy.get_distribution(torch.tensor(method.transitions.obs)).distribution.mean.numpy()
-    error = np.abs(means - method.transitions.acts)
-    print("median action error", np.median(error), "of actions", np.median(np.abs(method.transitions.acts)))
-    row, splits = method.evaluate(0)
-    print("closed loop, train contexts", {k: v for k, v in row.items() if k.startswith("train/")})
+    trained = METHODS[method](config, task, data)
+    trained.setup()
+    while not trained.finished(0):
+        trained.update(0, PhaseTimer())
+    row, splits = trained.evaluate(0)
+    mode_of = np.array([i % 3 for i in range(10) if i % 3 in modes])[: data.expert_trajectories.shape[1]]
+    return task, data, row, splits["train"], mode_of
+
+
+def _path_gaps(task, data, evaluation):
+    """``[C, K, n]`` the largest distance over the steps between each component's mean end-effector path
+    and each demonstration's, per train context."""
+    C, n = data.expert_trajectories.shape[:2]
+    demos = task.end_effector_path(
+        torch.as_tensor(data.expert_trajectories.reshape(C * n, *data.expert_trajectories.shape[2:]))
+    )
+    demos = demos.numpy().reshape(C, 1, n, task.num_steps, -1)
+    return np.linalg.norm(evaluation.mean_paths[:, :, None] - demos, axis=-1).max(-1)
+
+
+def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
+    """BC(S) on one mode, with noise injection: closed loop, it solves every train context and its path
+    stays next to a demonstration. (Without the noisy replays the same run solves none: docs/decisions.md.)"""
+    task, data, row, train, _ = _closed_loop(tmp_path, "bc-s", {0})
     assert row["train/success_rate"] == 1.0
+    gaps = _path_gaps(task, data, train)  # [C, 1, n]
+    assert gaps.min(-1).max() < PATH_TOLERANCE, gaps.min(-1)
+
+
+def test_bcgmm_s_on_bimodal_demonstrations_evaluates_to_both_modes(tmp_path):
+    """BC-GMM(S) (one fixed component per trajectory) on two modes: at every train context one component
+    reproduces each mode closed loop, so the two are distinct solutions."""
+    overrides = ["bc.num_components=2", "bc.train_mixture_weights=false"]
+    task, data, row, train, mode_of = _closed_loop(tmp_path, "bcgmm-s", {0, 1}, overrides)
+    assert row["train/success_rate"] == 1.0 and row["train/distinct_solutions"] == 2.0
+    gaps = _path_gaps(task, data, train)  # [C, 2, n]
+    success = train.component_metrics["success_rate"] >= 0.5  # [C, 2]
+    for mode in (0, 1):
+        closest = gaps[:, :, mode_of == mode].min(-1)  # [C, 2]
+        assert ((closest < PATH_TOLERANCE) & success).any(axis=1).all(), (mode, closest)
+
+
+def test_noisy_replays_need_noise():
+    with pytest.raises(UserError, match="bc.noisy_replays=3 with bc.noise_std=0"):
+        resolve_config("planar-reacher", "bc-s", overrides=["bc.noisy_replays=3", "bc.noise_std=0"])
 
 
 def test_log_std_init_sets_the_initial_spread_of_both_policies(tmp_path):

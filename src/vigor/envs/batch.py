@@ -108,6 +108,11 @@ class EnvBatch:
         """The actions ``[M, T, A]`` (float64, action units) that build trajectories ``[M, T, dof]``."""
         return self.episodes.actions_of(trajectories) / self.action_scale
 
+    def action_to(self, positions: np.ndarray) -> np.ndarray:
+        """The actions ``[N, A]`` (float64, action units) that move every episode to ``positions [N, dof]``
+        at the next step, from wherever it is now."""
+        return self.episodes.action_to(positions) / self.action_scale
+
     def draw(self, rng: np.random.Generator) -> np.ndarray:
         """A context ``[c]`` for a new episode (:func:`draw_context`)."""
         return draw_context(self.task, rng, self.contexts)

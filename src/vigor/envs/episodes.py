@@ -146,6 +146,11 @@ class Episodes(ABC):
         """``[N, dof]`` the position of step ``t`` given the actions ``[N, A]``."""
 
     @abstractmethod
+    def action_to(self, positions: np.ndarray) -> np.ndarray:
+        """The actions ``[N, A]`` that make ``positions [N, dof]`` the position of step ``t`` (the inverse
+        of :meth:`_next_position`: a tracking expert's action from wherever the episodes are now)."""
+
+    @abstractmethod
     def _start_frame(self) -> np.ndarray:
         """``[N, F]`` the frame after reset."""
 
@@ -201,6 +206,10 @@ class ReacherEpisodes(Episodes):
     def _next_position(self, actions: np.ndarray) -> np.ndarray:
         previous = self.positions[:, self.t - 1] if self.t else self.start
         return previous + actions
+
+    def action_to(self, positions: np.ndarray) -> np.ndarray:
+        previous = self.positions[:, self.t - 1] if self.t else self.start
+        return np.asarray(positions, dtype=np.float64) - previous
 
     def _start_frame(self) -> np.ndarray:
         self.last_target = np.zeros(self.num_envs, dtype=np.int64)
@@ -258,6 +267,12 @@ class BoxPusherEpisodes(Episodes):
         if self.t == 0:
             return self.start + DESCRIPTOR_UNIT * actions
         return self.positions[:, self.t - 1] + (DESCRIPTOR_UNIT * KNOT_SPACING) * actions
+
+    def action_to(self, positions: np.ndarray) -> np.ndarray:
+        positions = np.asarray(positions, dtype=np.float64)
+        if self.t == 0:
+            return (positions - self.start) / DESCRIPTOR_UNIT
+        return (positions - self.positions[:, self.t - 1]) / (DESCRIPTOR_UNIT * KNOT_SPACING)
 
     def _start_frame(self) -> np.ndarray:
         at_centre = np.tile(self.start, (self.num_envs, 1, 1))

@@ -70,33 +70,64 @@ def replay_transitions(
     *,
     frame_stack: int = 1,
     dtype: Any = np.float32,
+    noisy_replays: int = 0,
+    noise_std: float = 0.0,
+    rng: np.random.Generator | None = None,
     **options: Any,
 ) -> ExpertTransitions:
     """Replay planned trajectories through the environment of ``task``, all in one batch.
+
+    With ``noisy_replays = R > 0`` (noise injection, DART: Laskey et al., CoRL 2017) every trajectory is
+    also replayed ``R`` times by a tracking expert whose executed actions carry Gaussian noise of std
+    ``noise_std`` (action units), while the recorded action is the expert's: the one that takes the
+    episode from where the noise left it back to the planned position of the step (``EnvBatch.action_to``).
+    The transitions then also cover the states next to the demonstrations, labelled with the correction a
+    policy needs there. The clean replay comes first (the same trajectories up to rounding).
 
     Args:
         task: a task name or task object (:func:`~vigor.envs.episodes.make_episodes`).
         trajectories: ``[M, T, dof]`` planned trajectories.
         contexts: ``[M, c]`` their contexts.
         frame_stack, dtype, options: the environment's settings (:class:`~vigor.envs.gym_env.VigorEnv`).
+        noisy_replays, noise_std: ``R`` noisy replays per trajectory and their noise.
+        rng: the noise's generator (needed when ``R > 0``).
 
     Returns:
-        The ``M T`` transitions with the replayed episodes' metrics.
+        The ``(1 + R) M T`` transitions (replay-major, then episode-major) with the replayed episodes'
+        metrics; ``trajectories`` and the metrics are those of the episodes as executed.
     """
     trajectories = np.asarray(trajectories, dtype=np.float64)
     contexts = np.array(contexts, dtype=np.float64, ndmin=2)
-    num_episodes = len(trajectories)
-    if len(contexts) != num_episodes:
-        raise ValueError(f"{num_episodes} trajectories but {len(contexts)} contexts")
+    if len(contexts) != len(trajectories):
+        raise ValueError(f"{len(trajectories)} trajectories but {len(contexts)} contexts")
+    if noisy_replays < 0 or noise_std < 0:
+        raise ValueError(f"noisy_replays and noise_std must be >= 0, got {noisy_replays} and {noise_std}")
+    if noisy_replays and rng is None:
+        raise ValueError("noisy replays need a generator (rng)")
+    plans = np.tile(trajectories, (1 + noisy_replays, 1, 1))
+    contexts = np.tile(contexts, (1 + noisy_replays, 1))
+    num_episodes = len(plans)
     batch = EnvBatch(task, num_episodes, frame_stack=frame_stack, dtype=dtype, **options)
-    actions = batch.actions_of(trajectories)  # [M, T, A]
+    T = batch.episodes.num_steps
     observations = [batch.reset(contexts)]
     infos: list[dict[str, Any]] = []
-    for t in range(batch.episodes.num_steps):
-        observation, _, _, infos = batch.step(actions[:, t])
-        observations.append(observation)
-    stacked = np.stack(observations, axis=1)  # [M, T + 1, k F]
-    T = batch.episodes.num_steps
+    if noisy_replays:
+        noise = noise_std * rng.standard_normal((num_episodes, T, batch.action_size))
+        noise[: len(trajectories)] = 0.0  # the clean replay
+        bound = batch.action_bound
+        steps = []
+        for t in range(T):
+            expert = np.clip(batch.action_to(plans[:, t]), -bound, bound)
+            observation, _, _, infos = batch.step(np.clip(expert + noise[:, t], -bound, bound))
+            observations.append(observation)
+            steps.append(expert)
+        actions = np.stack(steps, axis=1)  # [M', T, A]
+    else:
+        actions = batch.actions_of(plans)  # [M, T, A]
+        for t in range(T):
+            observation, _, _, infos = batch.step(actions[:, t])
+            observations.append(observation)
+    stacked = np.stack(observations, axis=1)  # [M', T + 1, k F]
     dones = np.zeros((num_episodes, T), dtype=bool)
     dones[:, -1] = True
     extras = {key: np.stack([info[key] for info in infos]) for key in infos[0] if key == "final_box_pose"}
@@ -115,7 +146,8 @@ def replay_transitions(
 
 def experiment_transitions(task: str | Task, data: ExperimentData, **options: Any) -> ExpertTransitions:
     """The transitions of a run's expert demonstrations (``data.expert_trajectories [Ct, n, T, dof]`` in
-    ``data.train_contexts``, context-major), replayed with the environment settings ``options``."""
+    ``data.train_contexts``, context-major), replayed with the environment settings and noise injection
+    ``options`` (:func:`replay_transitions`)."""
     num_contexts, num_demos = data.expert_trajectories.shape[:2]
     trajectories = data.expert_trajectories.reshape(
         num_contexts * num_demos, *data.expert_trajectories.shape[2:]

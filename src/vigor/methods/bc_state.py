@@ -6,6 +6,12 @@ observations of the environment replaying them, at the train contexts. imitation
 policy: minibatches of ``bc.batch_size`` from a fresh shuffle every epoch (last incomplete batch dropped),
 Adam at ``bc.learning_rate``, loss = mean negative log-likelihood - ``bc.entropy_weight`` x entropy.
 
+Noise injection (``bc.noisy_replays``, DART; off in the paper's configs): the transitions also hold
+replays of every demonstration whose executed actions carry noise of std ``bc.noise_std``, labelled with
+the action that returns to the demonstration (:func:`vigor.envs.replay_transitions`). Plain BC sees only
+states on the demonstrations and drifts off them in closed loop (compounding errors, docs/decisions.md);
+the noisy replays teach it the way back.
+
 * BC(S): SB3's ``ActorCriticPolicy``, an MLP (``bc.layers`` x ``bc.width``, Tanh) to a diagonal Gaussian
   with a state-independent log-std;
 * BC-GMM(S): :class:`vigor.envs.MixturePolicy`, the same MLP to a mixture of ``bc.num_components``
@@ -45,6 +51,8 @@ from vigor.tasks.base import Task
 
 #: Metrics rows per run.
 LOG_BLOCKS = 30
+#: The stream of the noise injection's generator, ``default_rng([seed, NOISE_STREAM])``.
+NOISE_STREAM = 0xDA27
 
 
 @dataclass
@@ -61,6 +69,9 @@ class StateBCConfig:
     #: the initial log standard deviation of the Gaussians (SB3's log_std_init; normalised action units)
     log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
     epochs: Annotated[int, Range(1, 100_000_000)] = 3000  #: passes over the expert transitions
+    #: noise injection (DART, not the paper's): noisy replays of each demonstration by a tracking expert
+    noisy_replays: Annotated[int, Range(0, 10_000)] = 0
+    noise_std: Annotated[float, Range(0.0, 10.0)] = 0.1  #: their action noise (normalised action units)
     actions: ActionChoice = "sample"  #: evaluation: draw actions from the Gaussians, or take their means
 
 
@@ -77,13 +88,20 @@ class StateBC(Method):
             raise UserError(
                 f"bc.num_components={config.bc.num_components}: BC(S) has one Gaussian; use bcgmm-s"
             )
+        if config.bc.noisy_replays and config.bc.noise_std == 0:
+            raise UserError(
+                f"bc.noisy_replays={config.bc.noisy_replays} with bc.noise_std=0: replays without noise"
+            )
         env_options(config.env, task)
 
     def setup(self) -> None:
         config, bc = self.config, self.config.bc
         seed_everything(config.seed)
         self.options = env_options(config.env, self.task)
-        self.transitions = envs().experiment_transitions(self.task, self.data, **self.options)
+        noise = {"noisy_replays": bc.noisy_replays, "noise_std": bc.noise_std}
+        if bc.noisy_replays:
+            noise["rng"] = np.random.default_rng([config.seed, NOISE_STREAM])
+        self.transitions = envs().experiment_transitions(self.task, self.data, **self.options, **noise)
         if not 1 <= bc.batch_size <= len(self.transitions):
             raise UserError(
                 f"bc.batch_size={bc.batch_size}: must be in [1, {len(self.transitions)}] (the transitions)"
