@@ -107,6 +107,21 @@ def test_bad_spec_is_one_line_naming_the_file(tmp_path, change, message):
     assert message in result.stderr
 
 
+def test_only_selects_runs_by_glob(tmp_path):
+    path = write_spec(tmp_path)
+    result = vigor_cli("sweep", str(path), "--dry-run", "--only", "*/bc-t/*", "--only", "*/vigor/*/seed1")
+    assert result.returncode == 0, result.stderr
+    listed = [line.split()[0] for line in result.stderr.splitlines() if line.startswith("  ")]  # the console
+    assert listed == [
+        "planar-reacher/vigor/default/seed1", "planar-reacher/bc-t/default/seed0",
+        "planar-reacher/bc-t/default/seed1",
+    ]  # fmt: skip
+    assert "3 runs, 3 to do" in " ".join(result.stderr.split())
+    result = vigor_cli("sweep", "status", str(path), "--only", "*/gail/*")
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert str(path) in result.stderr and "'*/gail/*' matches none of its 4 runs" in result.stderr
+
+
 def _wait_for(condition, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not condition():

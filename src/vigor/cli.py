@@ -33,7 +33,7 @@ from vigor.errors import RunInterrupted, UserError  # noqa: E402
 from vigor.evaluation import evaluate_expert  # noqa: E402
 from vigor.experiments import figures, slurm  # noqa: E402
 from vigor.experiments import sweep as sweeps
-from vigor.experiments.spec import load_spec, parse_slurm  # noqa: E402
+from vigor.experiments.spec import load_spec, parse_slurm, select_runs  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.driver import build_summary, write_plots  # noqa: E402
 from vigor.plots import plot_demonstrations  # noqa: E402
@@ -298,6 +298,12 @@ def sweep(
     launcher: Annotated[str, typer.Option(help="local (a process pool) or slurm (submitit).")] = "local",
     out: Annotated[Path | None, typer.Option(help="Output root (default: the spec's out).")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the runs to do; start none.")] = False,
+    only: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Only the runs whose id matches this glob (e.g. 'box-pusher/vigor/*'); repeatable."
+        ),
+    ] = None,
     partition: Annotated[str | None, typer.Option(help="Slurm partition.")] = None,
     time_min: Annotated[int | None, typer.Option(help="Slurm time limit per job, minutes.")] = None,
     mem_gb: Annotated[int | None, typer.Option(help="Slurm memory per job, GB.")] = None,
@@ -310,7 +316,7 @@ def sweep(
     if spec == "status":
         if status_of is None:
             raise UserError("vigor sweep status: name the SPEC")
-        _sweep_status(load_spec(status_of, out))
+        _sweep_status(select_runs(load_spec(status_of, out), only))
         return
     if status_of is not None:
         raise UserError(
@@ -320,7 +326,7 @@ def sweep(
         raise UserError(f"--launcher {launcher}: expected local or slurm")
     if jobs is not None and jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
-    loaded = load_spec(spec, out)
+    loaded = select_runs(load_spec(spec, out), only)
     todo = sweeps.todo(loaded)
     console.print(f"{loaded.name}: {len(loaded.runs)} runs, {len(todo)} to do, output {loaded.out}")
     if dry_run:

@@ -23,7 +23,10 @@ loads, so a bad key or value fails before anything starts, naming the spec file.
 
 from __future__ import annotations
 
+import dataclasses
+import fnmatch
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
@@ -94,6 +97,19 @@ class SweepSpec:
     runs: list[SweepRun]
     slurm: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+
+
+def select_runs(spec: SweepSpec, patterns: Sequence[str] | None) -> SweepSpec:
+    """``spec`` with only the runs whose id matches one of the shell-style ``patterns`` (``fnmatch``:
+    ``box-pusher/vigor/*``, ``*/seed0``); the whole spec when there are none. A pattern that matches no
+    run is an error naming the spec, so a typo never silently selects nothing."""
+    if not patterns:
+        return spec
+    for pattern in patterns:
+        if not any(fnmatch.fnmatchcase(run.id, pattern) for run in spec.runs):
+            raise UserError(f"{spec.file}: --only {pattern!r} matches none of its {len(spec.runs)} runs")
+    runs = [run for run in spec.runs if any(fnmatch.fnmatchcase(run.id, p) for p in patterns)]
+    return dataclasses.replace(spec, runs=runs)
 
 
 def shipped_specs() -> dict[str, Path]:
