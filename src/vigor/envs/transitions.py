@@ -29,7 +29,8 @@ class ExpertTransitions:
         obs: ``[M T, k F]`` the observation before each action; next_obs: ``[M T, k F]`` the one after.
         acts: ``[M T, A]`` the actions.
         dones: ``[M T]`` true at the last step of each episode.
-        episodes: ``[M T]`` the episode (demonstration) index of each transition.
+        episodes: ``[M T]`` the episode index of each transition (with noisy replays, replay ``r`` of
+            demonstration ``m`` is episode ``r M0 + m``, ``M0`` demonstrations; replay 0 is the clean one).
         contexts: ``[M, c]`` the episodes' contexts.
         metrics: the task's metrics of the replayed episodes, each ``[M]``.
         trajectories: ``[M, T, dof]`` the planned trajectories the replay built.
