@@ -37,7 +37,7 @@ TINY = {
 
 def _mode_dataset(tmp_path, modes):
     """The built-in planar dataset with only the demonstrations of ``modes`` (demonstration i of a
-    context follows mode i % 3)."""
+    context follows mode i % 3); returns its file, the demonstrations per context and the dataset."""
     dataset = builtin_dataset(get_task("planar-reacher"))
     keep = [i for i in range(dataset.trajectories.shape[1]) if i % 3 in modes]
 
@@ -45,14 +45,12 @@ def _mode_dataset(tmp_path, modes):
         return None if array is None else array[:, keep]
 
     path = tmp_path / "modes.npz"
-    save_dataset(
-        dataclasses.replace(
-            dataset, trajectories=cut(dataset.trajectories), weights=cut(dataset.weights),
-            descriptors=cut(dataset.descriptors),
-        ),
-        path,
+    kept = dataclasses.replace(
+        dataset, trajectories=cut(dataset.trajectories), weights=cut(dataset.weights),
+        descriptors=cut(dataset.descriptors),
     )  # fmt: skip
-    return path, len(keep)
+    save_dataset(kept, path)
+    return path, len(keep), kept, np.array(keep) % 3
 
 
 @pytest.mark.parametrize("task", ["planar-reacher", "panda-reacher", "box-pusher"])
@@ -166,8 +164,8 @@ PATH_TOLERANCE = 0.75
 
 def _closed_loop(tmp_path, method, modes, overrides=()):
     """Train ``method`` on the built-in planar demonstrations of ``modes``; returns the task, the run's
-    data, the train split's evaluation and the mode of each demonstration of a context."""
-    path, demos = _mode_dataset(tmp_path, modes)
+    data, the train split's evaluation and the mode of each of its demonstrations ``[Ct, n]``."""
+    path, demos, dataset, modes_kept = _mode_dataset(tmp_path, modes)
     config = resolve_config(
         "planar-reacher", method, overrides=[f"data.demos={path}", f"data.demos_per_context={demos}",
                                              *CLOSED_LOOP, *overrides],
@@ -178,8 +176,11 @@ def _closed_loop(tmp_path, method, modes, overrides=()):
     while not trained.finished(0):
         trained.update(0, PhaseTimer())
     row, splits = trained.evaluate(0)
-    mode_of = np.array([i % 3 for i in range(10) if i % 3 in modes])[: data.expert_trajectories.shape[1]]
-    return task, data, row, splits["train"], mode_of
+    # the split shuffles each context's demonstrations: find each one's mode by its ProMP weights
+    rows = [int(np.flatnonzero(dataset.demo_context_ids == i)[0]) for i in data.train_ids]
+    found = [[int(np.flatnonzero((dataset.weights[r] == w).all(-1))[0]) for w in ws]
+             for r, ws in zip(rows, data.expert_weights, strict=True)]  # fmt: skip
+    return task, data, row, splits["train"], modes_kept[np.array(found)]  # modes [Ct, n]
 
 
 def _path_gaps(task, data, evaluation):
@@ -211,7 +212,7 @@ def test_bcgmm_s_on_bimodal_demonstrations_evaluates_to_both_modes(tmp_path):
     gaps = _path_gaps(task, data, train)  # [C, 2, n]
     success = train.component_metrics["success_rate"] >= 0.5  # [C, 2]
     for mode in (0, 1):
-        closest = gaps[:, :, mode_of == mode].min(-1)  # [C, 2]
+        closest = np.where(mode_of[:, None] == mode, gaps, np.inf).min(-1)  # [C, 2]
         assert ((closest < PATH_TOLERANCE) & success).any(axis=1).all(), (mode, closest)
 
 
