@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vigor.demos import load_demos
+from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import (
     FORMAT_VERSION,
     DemoDataset,
@@ -18,7 +20,9 @@ from vigor.demos.dataset import (
     validate_dataset,
 )
 from vigor.demos.original import import_original
+from vigor.demos.split import expert_descriptors
 from vigor.errors import UserError
+from vigor.runner import prepare, resolve_config
 from vigor.tasks import TASKS
 from vigor.tasks.planar_reacher import PlanarReacher
 
@@ -121,6 +125,24 @@ def test_descriptors_of_another_variant_load_without_a_task(task: PlanarReacher,
     with pytest.raises(UserError) as error:
         load_dataset(path, task)
     assert_one_line_error(error, path, "descriptors has shape [3, 2, 30, 20], expected [C_demo, N, 30, 4]")
+
+
+def test_a_run_of_another_variant_uses_a_file_with_geometric_descriptors(tmp_path: Path) -> None:
+    """The descriptor ablations on imported data: the file's descriptors are geometric (as the original
+    data's), the run's variant computes its own from the trajectories."""
+    geometric = PlanarReacher()
+    dataset = builtin_dataset(geometric)
+    dataset = replace(
+        dataset, descriptors=compute_descriptors(geometric, dataset.trajectories, dataset.demo_contexts)
+    )
+    path = tmp_path / "geometric.npz"
+    save_dataset(dataset, path)
+    angles = PlanarReacher(descriptor="angles")
+    assert load_demos(str(path), angles).descriptors is None  # another variant's: left out
+    assert load_demos(str(path), geometric).descriptors.shape[-1] == geometric.num_features
+    config = resolve_config("planar-reacher", overrides=[f"data.demos={path}", "descriptor=angles"])
+    task, data = prepare(config)
+    assert expert_descriptors(task, data).shape[-1] == angles.num_features != geometric.num_features
 
 
 # ------------------------------------------------------------------------------------------- bad files

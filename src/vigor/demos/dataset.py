@@ -142,15 +142,18 @@ def save_dataset(dataset: DemoDataset, path: str | Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------- loading
-def load_dataset(path: str | Path, task: Task | None = None) -> DemoDataset:
+def load_dataset(
+    path: str | Path, task: Task | None = None, *, check_descriptor_features: bool = True
+) -> DemoDataset:
     """Read and validate a dataset file.
 
     Args:
         path: the ``.npz`` file.
         task: the task the data is for. The file's ``task`` must name it, and every shape (including the
-            descriptors' ``F`` of this descriptor variant) is checked against it. When ``None``, the task
-            named in the file is looked up in :data:`vigor.tasks.TASKS` and everything except the descriptors'
-            feature count is checked (the file does not say which descriptor variant made them).
+            descriptors' ``F`` of this descriptor variant, unless ``check_descriptor_features`` is off) is
+            checked against it. When ``None``, the task named in the file is looked up in
+            :data:`vigor.tasks.TASKS` and everything except the descriptors' feature count is checked (the
+            file does not say which descriptor variant made them).
 
     Returns:
         The dataset, with float64 arrays and int64 ``demo_context_ids``.
@@ -200,7 +203,7 @@ def load_dataset(path: str | Path, task: Task | None = None) -> DemoDataset:
         task = _task_named(dataset.task, where)
         validate_dataset(dataset, task, where, check_descriptor_features=False)
     else:
-        validate_dataset(dataset, task, where)
+        validate_dataset(dataset, task, where, check_descriptor_features=check_descriptor_features)
     return dataset
 
 
