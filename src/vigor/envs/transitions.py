@@ -115,19 +115,20 @@ def replay_transitions(
     if noisy_replays:
         noise = noise_std * rng.standard_normal((num_episodes, T, batch.action_size))
         noise[: len(trajectories)] = 0.0  # the clean replay
-        bound = batch.action_bound
-        steps = []
-        for t in range(T):
-            expert = np.clip(batch.action_to(plans[:, t]), -bound, bound)
-            observation, _, _, infos = batch.step(np.clip(expert + noise[:, t], -bound, bound))
-            observations.append(observation)
-            steps.append(expert)
-        actions = np.stack(steps, axis=1)  # [M', T, A]
     else:
-        actions = batch.actions_of(plans)  # [M, T, A]
-        for t in range(T):
-            observation, _, _, infos = batch.step(actions[:, t])
-            observations.append(observation)
+        planned = batch.actions_of(plans)  # [M, T, A]: the demonstrations' own finite differences
+    bound = batch.action_bound
+    steps = []
+    for t in range(T):
+        if noisy_replays:  # the tracking expert's action from where the noise left each episode
+            expert = np.clip(batch.action_to(plans[:, t]), -bound, bound)
+            executed = np.clip(expert + noise[:, t], -bound, bound)
+        else:
+            expert = executed = planned[:, t]
+        observation, _, _, infos = batch.step(executed)
+        observations.append(observation)
+        steps.append(expert)
+    actions = np.stack(steps, axis=1)  # [M', T, A]
     stacked = np.stack(observations, axis=1)  # [M', T + 1, k F]
     dones = np.zeros((num_episodes, T), dtype=bool)
     dones[:, -1] = True

@@ -98,10 +98,10 @@ class StateBC(Method):
         config, bc = self.config, self.config.bc
         seed_everything(config.seed)
         self.options = env_options(config.env, self.task)
-        noise = {"noisy_replays": bc.noisy_replays, "noise_std": bc.noise_std}
-        if bc.noisy_replays:
-            noise["rng"] = np.random.default_rng([config.seed, NOISE_STREAM])
-        self.transitions = envs().experiment_transitions(self.task, self.data, **self.options, **noise)
+        self.transitions = envs().experiment_transitions(
+            self.task, self.data, **self.options, noisy_replays=bc.noisy_replays, noise_std=bc.noise_std,
+            rng=np.random.default_rng([config.seed, NOISE_STREAM]),
+        )  # fmt: skip
         if not 1 <= bc.batch_size <= len(self.transitions):
             raise UserError(
                 f"bc.batch_size={bc.batch_size}: must be in [1, {len(self.transitions)}] (the transitions)"
