@@ -193,6 +193,7 @@ def test_cli_run_writes_the_run_directory(tmp_path, method, components):
         assert rows[-1][column] != ""
     summary = json.loads((out / "summary.json").read_text())
     assert summary["method"] == method and summary["expert"]["success_rate"] == 1.0
+    assert (summary["iterations"], summary["epochs"]) == (30, 60)  # its own loop, not config.iterations
     for split in ("train", "test"):
         assert len(summary[split]["success_rate_per_component"]) == components
         for key in ("success_rate", "distance_to_boundary", "distinct_solutions"):

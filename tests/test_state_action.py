@@ -103,7 +103,11 @@ def test_cli_run_directory_and_evaluate(method, tmp_path):
         assert {"success_rate", "success_rate_per_component", "distinct_solutions"} <= set(summary[split])
     components = 5 if method == "bcgmm-s" else 1
     assert len(summary["test"]["success_rate_per_component"]) == components
-    header = (out / "metrics.csv").read_text().splitlines()[0]
+    lines = (out / "metrics.csv").read_text().splitlines()
+    header = lines[0]
+    # the method's own loop length (config.iterations, which it ignores, is 301)
+    assert summary["iterations"] == len(lines) - 1 < 301
+    assert (summary["time-steps"] == 960) if method == "gail" else (summary["epochs"] == 4)
     if method == "gail":
         assert all(
             k in header for k in ("gail/timesteps", "gail/disc_loss", "gail/disc_acc", "test/success_rate")

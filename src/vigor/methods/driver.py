@@ -267,7 +267,11 @@ def _train(
             raise interrupted(run, f"after iteration {iteration - 1}")
     if splits is None:  # resumed after the last iteration had already run
         _, splits = method.evaluate(iteration - 1)
-    summary = build_summary(config, method.task, method.data, splits, clock())
+    # a method's own loop length (BC's epochs, GAIL's rounds) is not config.iterations, which it ignores
+    run_length = {"iterations": iteration}
+    if method.progress_unit != "iterations":
+        run_length[method.progress_unit] = method.progress(iteration)[0]
+    summary = build_summary(config, method.task, method.data, splits, run_length, clock())
     summary.update(method.summary_extras())
     run.write_summary(summary)
     write_plots(run, config, method.task, method.data, splits)
@@ -312,15 +316,18 @@ def build_summary(
     task: Task,
     data: ExperimentData,
     splits: dict[str, PolicyEvaluation],
+    run_length: dict[str, int] | None = None,
     wall_time_s: float | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` content: run identity, wall time (when given), each split, and the experts."""
-    summary: dict[str, Any] = {
-        "task": config.task,
-        "method": config.method,
-        "seed": config.seed,
-        "iterations": config.iterations,
-    }
+    """The ``summary.json`` content: run identity, how long it ran and its wall time (when given: a
+    re-evaluation has neither), each split, and the experts.
+
+    Args:
+        run_length: ``{"iterations": rows of metrics.csv}``, and for a method that counts its progress
+            in another unit (BC's epochs, GAIL's time-steps) also that count.
+    """
+    summary: dict[str, Any] = {"task": config.task, "method": config.method, "seed": config.seed}
+    summary.update(run_length or {})
     if wall_time_s is not None:
         summary["wall_time_s"] = wall_time_s
     for split, evaluation in splits.items():
