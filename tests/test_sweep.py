@@ -4,6 +4,7 @@ recorded) and the Slurm launcher against a real single-node cluster (scripts/loc
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import shutil
@@ -217,6 +218,26 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     )  # [C, K]
     ranked = np.sort(success, axis=1)[:, ::-1].mean(axis=0)  # per context best first, mean over contexts
     np.testing.assert_allclose(ranked, final, atol=1e-12)  # the run's own final evaluation, re-evaluated
+
+
+def test_an_ablation_bar_shows_every_ranked_component():
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgb
+
+    from vigor.experiments.figures import draw_ranked_bar
+
+    fig, ax = plt.subplots()
+    per_rank = np.array([0.95, 0.8, 0.5, 0.2])  # best first
+    draw_ranked_bar(ax, 0.0, per_rank, "#1f77b4")
+    # drawn back to front: each segment's bar is in front of every taller one, so no rank is hidden
+    heights = [patch.get_height() for patch in ax.patches]
+    assert heights == sorted(per_rank, reverse=True)
+    shades = [to_rgb(patch.get_facecolor()) for patch in ax.patches]
+    assert shades[0] == pytest.approx(to_rgb("#1f77b4")) and len(set(shades)) == len(per_rank)
+    assert all(sum(a) < sum(b) for a, b in itertools.pairwise(shades))  # lighter to the front
+    (line,) = ax.collections
+    assert line.get_segments()[0][0][1] == pytest.approx(0.95)  # the best component's black line
+    plt.close(fig)
 
 
 def test_a_run_of_another_config_is_never_overwritten(tmp_path):

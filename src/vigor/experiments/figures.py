@@ -22,12 +22,14 @@ import csv
 import shutil
 import statistics
 import tempfile
+import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import to_rgb
 
 from vigor.errors import UserError
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec, shipped_specs
@@ -112,7 +114,7 @@ def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplo
     note = "; ".join(" ".join([group, *found]) for group, found in seeds.items())
     bottom = 0.0
     if note:
-        lines = [note[i : i + 150] for i in range(0, len(note), 150)]
+        lines = textwrap.wrap(note, 150, break_on_hyphens=False)  # run ids have hyphens
         fig.text(0.01, 0.01, "missing runs: " + "\n".join(lines), fontsize=6, color="#b00000", va="bottom")
         bottom = 0.03 + 0.025 * len(lines)
     fig.tight_layout(rect=(0, bottom, 1, 0.95))
@@ -171,10 +173,7 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
         if ranked:
             depth = min(len(r) for r in ranked)
             per_rank = np.array([r[:depth] for r in ranked]).mean(axis=0)  # [K] best first
-            for rank in range(depth - 1, -1, -1):  # the best drawn last, on top and darkest
-                ax.bar(x, per_rank[rank], color=colour, alpha=0.25 + 0.75 * (1 - rank / max(depth, 1)),
-                       edgecolor="white", linewidth=0.5)  # fmt: skip
-            ax.hlines(per_rank[0], x - 0.4, x + 0.4, color="black", linewidth=1.5)
+            draw_ranked_bar(ax, x, per_rank, colour)
             rows.append({"task": task, "method": method, "variant": variant, "runs_done": len(ranked),
                          "runs_missing": absent, "best": per_rank[0],
                          "ranked_components": " ".join(f"{v:.4f}" for v in per_rank)})  # fmt: skip
@@ -189,6 +188,27 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
     ax.grid(axis="y", alpha=0.3)
     _finish(fig, figure, f"{spec.name}: ranked components (best: black line), mean over seeds")
     _write_csv(figure, rows)
+
+
+def draw_ranked_bar(ax, x: float, per_rank: np.ndarray, colour: str) -> None:  # noqa: ANN001 - an Axes
+    """One bar of Figures 12-15 at ``x``: the ranked components' success rates ``per_rank`` [K] (best
+    first) as segments, the best one marked by a black line.
+
+    The segments are overlapping bars from 0: the best (tallest) at the back in the full colour, each
+    lower rank in front of it in a lighter shade, so that the segment of rank k spans the success rates
+    of ranks k+1 to k.
+    """
+    depth = len(per_rank)
+    for rank in range(depth):
+        ax.bar(x, per_rank[rank], color=_lighter(colour, rank / depth), edgecolor="white", linewidth=0.5)
+    ax.hlines(per_rank[0], x - 0.4, x + 0.4, color="black", linewidth=1.5)
+
+
+def _lighter(colour: str, amount: float) -> tuple[float, float, float]:
+    """``colour`` mixed with white: 0 is the colour itself, 1 white (opaque, unlike alpha, whose
+    overlapping bars would blend)."""
+    rgb = np.array(to_rgb(colour))
+    return tuple(rgb + (1.0 - rgb) * amount)
 
 
 def _lowest_done_seed(spec: SweepSpec, done: dict, task: str, method: str) -> SweepRun | None:
