@@ -145,6 +145,24 @@ def test_a_run_of_another_variant_uses_a_file_with_geometric_descriptors(tmp_pat
     assert expert_descriptors(task, data).shape[-1] == angles.num_features != geometric.num_features
 
 
+def test_raw_demonstrations_from_a_file_of_promp_fits_is_an_error(tmp_path: Path) -> None:
+    """A file of ProMP fits stores the rollouts of its weights as its trajectories (the original data
+    imported with ``--source promp``): the Raw ablation on it would silently be the default setting."""
+    task = PlanarReacher()
+    dataset = builtin_dataset(task)
+    raw = resolve_config("planar-reacher", overrides=["data.demonstrations=raw"])
+    _, data = prepare(raw)  # the built-in demonstrations are not ProMP rollouts
+    rollouts = task.promp.rollout(data.expert_weights)
+    assert np.abs(rollouts - data.expert_trajectories).max() > 0.1
+    fits = replace(dataset, trajectories=task.promp.rollout(dataset.weights), descriptors=None)
+    path = tmp_path / "fits.npz"
+    save_dataset(fits, path)
+    prepare(resolve_config("planar-reacher", overrides=[f"data.demos={path}"]))  # the ProMP setting runs
+    with pytest.raises(UserError) as error:
+        prepare(resolve_config("planar-reacher", overrides=[f"data.demos={path}", "data.demonstrations=raw"]))
+    assert_one_line_error(error, path, "its trajectories are the ProMP rollouts of its weights")
+
+
 # ------------------------------------------------------------------------------------------- bad files
 def write_raw(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with open(path, "wb") as file:

@@ -73,11 +73,22 @@ def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) ->
     keep = order[chosen, : data.demos_per_context]  # [Ct, n]
     rows = chosen[:, None]
     weights = None if dataset.weights is None else dataset.weights[rows, keep]
+    rollouts = None
+    if weights is not None:
+        rollouts = task.trajectories(weights.reshape(-1, weights.shape[-1])).numpy()
+        rollouts = rollouts.reshape(*keep.shape, *rollouts.shape[1:])  # [Ct, n, T, dof]
     if data.demonstrations == "promp":
-        trajectories = task.trajectories(weights.reshape(-1, weights.shape[-1])).numpy()
-        trajectories = trajectories.reshape(*keep.shape, *trajectories.shape[1:])
+        trajectories = rollouts
     else:
         trajectories = dataset.trajectories[rows, keep]
+        # a file of ProMP fits (e.g. the original data imported with --source promp) stores the rollouts
+        # of its weights as its trajectories: "raw" would silently be the default setting
+        if rollouts is not None and np.allclose(trajectories, rollouts, rtol=0.0, atol=1e-9):
+            raise UserError(
+                f"{source}: its trajectories are the ProMP rollouts of its weights, so "
+                "data.demonstrations=raw would be the ProMP setting; use a file of raw demonstrations "
+                "(vigor demos import-original DIR --source raw)"
+            )
     return ExperimentData(
         train_contexts=dataset.contexts[train_ids],
         test_contexts=dataset.contexts[test_ids],
