@@ -281,10 +281,14 @@ def test_reward_is_the_member_mean_of_summed_logits_in_eval_mode() -> None:
     assert torch.equal(reward, ensemble.reward(x.numpy()))
     logits = ensemble.stepwise_logits(x)
     assert logits.shape == (3, 40, T) and logits.dtype == torch.float64
-    torch.testing.assert_close(reward, logits.sum(-1).mean(0))
+    # both are float32 network passes summed in another order (the reward's masked tap sum, the stepwise
+    # logits' shifted adds), so they agree to float32 rounding, not float64's (which kernel sums in which
+    # order depends on the CPU's instruction set)
+    float32 = {"rtol": 2e-6, "atol": 1e-5}
+    torch.testing.assert_close(reward, logits.sum(-1).mean(0), **float32)
     with torch.no_grad():
         direct = ensemble.network(x.float()).double().sum(-1).mean(0)
-    torch.testing.assert_close(reward, direct)
+    torch.testing.assert_close(reward, direct, **float32)
     ensemble.config.chunk_size = 4096  # chunking is for speed only
     torch.testing.assert_close(ensemble.reward(x), reward, rtol=1e-5, atol=1e-5)
     assert ensemble.reward(x[:0]).shape == (0,)

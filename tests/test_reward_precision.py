@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from vigor.discriminator import DiscriminatorEnsemble
+from vigor.discriminator import nets
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import fit_quadratic_surrogate, more_step
@@ -34,12 +35,18 @@ def gaussian_kl(mean_a, chol_a, mean_b, chol_b) -> torch.Tensor:
 #: (task, contexts, samples per component, discriminator): each task's paper settings (Table 2).
 SETTINGS = [
     ("planar-reacher", 4, 512, DiscriminatorConfig(reward_precision="float32")),
-    (
+    pytest.param(
         "panda-reacher",
         2,
         1536,
         DiscriminatorConfig(
             layers=3, channels=64, kernel_size=7, chunk_size=1024, reward_precision="float32"
+        ),
+        # the planar case runs the unfused bfloat16 path everywhere; the Panda's 92,160 series take
+        # 100 s in ATen's emulated bfloat16 on such a CPU, where ``auto`` resolves to float32 anyway
+        marks=pytest.mark.skipif(
+            not nets.onednn_bfloat16_supported(),
+            reason="this CPU has no oneDNN bfloat16 convolutions (needs AVX-512 BW/VL/DQ or AVX-NE-CONVERT)",
         ),
     ),
 ]
@@ -100,3 +107,31 @@ def test_reward_precision_option(precision):
     ensemble = DiscriminatorEnsemble(DiscriminatorConfig(reward_precision=precision), 4, 30, seed=1)
     rewards = ensemble.reward(torch.randn(100, 30, 4))
     assert rewards.shape == (100,) and rewards.dtype == torch.float64 and torch.isfinite(rewards).all()
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monkeypatch, native):
+    """Both branches of the capability check, on any CPU: with native oneDNN bfloat16 the reward pass's
+    convolutions take the fused call, without it the unfused pair (which runs everywhere); float32 takes
+    the fused call either way. The result is the same convolution."""
+    calls = []
+
+    def fused(h, weight, bias, padding, groups):  # stands in for the oneDNN call this CPU may refuse
+        calls.append(h.dtype)
+        out = torch.nn.functional.conv2d(h, weight, bias, padding=(0, padding), groups=groups)
+        return torch.nn.functional.leaky_relu(out, nets.NEGATIVE_SLOPE)
+
+    monkeypatch.setattr(nets, "_FUSED_CONV", True)
+    monkeypatch.setattr(nets, "_FUSED_CONV_BFLOAT16", native)
+    monkeypatch.setattr(nets, "_fused_conv_leaky_relu", fused)
+    assert nets.fused_conv_supported(torch.bfloat16) is native
+    assert nets.fused_conv_supported(torch.float32)
+    ensemble = DiscriminatorEnsemble(DiscriminatorConfig(reward_precision="bfloat16"), 4, 30, seed=1)
+    x = torch.randn(64, 30, 4)
+    rewards16 = ensemble.reward(x)
+    assert calls == ([torch.bfloat16] * 2 if native else [])
+    calls.clear()
+    ensemble.config = dataclasses.replace(ensemble.config, reward_precision="float32")
+    rewards32 = ensemble.reward(x)
+    assert calls == [torch.float32] * 2
+    assert torch.corrcoef(torch.stack((rewards32, rewards16)))[0, 1] > 0.999

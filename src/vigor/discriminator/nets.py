@@ -130,7 +130,33 @@ def _fused_conv_available() -> bool:
         return False
 
 
+def onednn_bfloat16_supported() -> bool:
+    """Whether oneDNN runs bfloat16 convolutions on this CPU: it needs AVX-512 (BW, VL, DQ) or
+    AVX-NE-CONVERT, which AVX2-only CPUs (most laptops, many cluster nodes) lack. torch reads this from
+    the CPU's own feature flags (cpuinfo); no environment variable changes it."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 _FUSED_CONV = _fused_conv_available()
+_FUSED_CONV_BFLOAT16 = _FUSED_CONV and onednn_bfloat16_supported()
+
+
+def fused_conv_supported(dtype: torch.dtype) -> bool:
+    """Whether :func:`_conv_leaky_relu` can run as one fused oneDNN call in ``dtype`` on this CPU. In
+    bfloat16 oneDNN refuses CPUs without :func:`onednn_bfloat16_supported` (a ``RuntimeError``), so there
+    the unfused ``conv2d`` + ``leaky_relu_`` pair runs instead (ATen's bfloat16 kernels: correct, slow)."""
+    return _FUSED_CONV_BFLOAT16 if dtype == torch.bfloat16 else _FUSED_CONV
+
+
+def _fused_conv_leaky_relu(
+    h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, padding: int, groups: int
+) -> torch.Tensor:
+    return torch.ops.mkldnn._convolution_pointwise(
+        h, weight, bias, [0, padding], [1, 1], [1, 1], groups, "leaky_relu", [NEGATIVE_SLOPE], ""
+    )
 
 
 def _conv_leaky_relu(
@@ -142,12 +168,11 @@ def _conv_leaky_relu(
     inductor uses; it has no backward, hence only without autograd): the activation is applied to the
     float32 accumulators before the result is stored, which saves a pass over the output (in bfloat16,
     where element-wise ops are slow, the fused pair is much faster than conv2d + leaky_relu_) and
-    rounds to bfloat16 only once. In float32 the result is the same as the unfused pair.
+    rounds to bfloat16 only once. In float32 the result is the same as the unfused pair. Where oneDNN
+    cannot run the dtype on this CPU (:func:`fused_conv_supported`), the unfused pair runs.
     """
-    if _FUSED_CONV and h.device.type == "cpu" and not torch.is_grad_enabled():
-        return torch.ops.mkldnn._convolution_pointwise(
-            h, weight, bias, [0, padding], [1, 1], [1, 1], groups, "leaky_relu", [NEGATIVE_SLOPE], ""
-        )
+    if h.device.type == "cpu" and not torch.is_grad_enabled() and fused_conv_supported(h.dtype):
+        return _fused_conv_leaky_relu(h, weight, bias, padding, groups)
     h = F.conv2d(h, weight, bias, padding=(0, padding), groups=groups)
     # in place: the conv output is not needed by its backward, and a fresh tensor costs a pass
     return F.leaky_relu_(h, NEGATIVE_SLOPE)
