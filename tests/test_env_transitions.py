@@ -1,5 +1,6 @@
 """Expert transitions (vigor.envs.transitions) and the oracle of the environments: replaying a
-demonstration's finite differences rebuilds its planned trajectory and the task's descriptors of it, and
+demonstration's finite differences rebuilds its planned trajectory and the task's descriptors of it (from
+the start configuration), and
 the Box Pusher's final box pose is the task's own simulation of the planned path."""
 
 from __future__ import annotations
@@ -40,9 +41,10 @@ def test_replaying_a_reacher_demonstration_reproduces_its_trajectory_and_descrip
     assert len(replay) == M * T and replay.acts.shape == (M * T, dof)
     np.testing.assert_allclose(replay.trajectories, trajectories, rtol=0, atol=1e-9)
     after = replay.next_obs.reshape(M, T, -1)
-    np.testing.assert_allclose(
-        after[..., :F], task.descriptors(trajectories, contexts).numpy(), rtol=0, atol=1e-9
-    )
+    # the descriptors of the path from the start configuration (the paper's code's observation timing)
+    start = np.broadcast_to(task.promp.start_position, (M, 1, dof))
+    from_start = task.descriptors(np.concatenate((start, trajectories), axis=1), contexts).numpy()
+    np.testing.assert_allclose(after[..., :F], from_start[:, 1:], rtol=0, atol=1e-9)
     np.testing.assert_allclose(after[..., F], np.broadcast_to(np.arange(1, T + 1) / T, (M, T)))
     np.testing.assert_array_equal(replay.obs.reshape(M, T, -1)[:, 1:], after[:, :-1])
     for name, value in task.metrics(trajectories, contexts).items():

@@ -113,33 +113,78 @@ def test_frame_stacking_keeps_the_last_frames(frames):
     context = get_task("panda-reacher").sample_contexts(1, np.random.default_rng(1))[0]
     history = [single.reset(options={"context": context})[0]]
     observation, _ = stacked.reset(options={"context": context})
-    np.testing.assert_array_equal(observation, np.tile(history[0], frames))
+    # zero padding before the first frame, as SB3's VecFrameStack (the paper's code)
+    np.testing.assert_array_equal(observation[-len(history[0]) :], history[0])
+    np.testing.assert_array_equal(observation[: -len(history[0])], 0.0)
     rng = np.random.default_rng(2)
     for _ in range(7):
         action = rng.uniform(-0.1, 0.1, 6)
         history.append(single.step(action)[0])
         observation = stacked.step(action)[0]
-    padded = [history[0]] * frames + history
+    padded = [np.zeros_like(history[0])] * frames + history
     np.testing.assert_array_equal(observation, np.concatenate(padded[-frames:]))
     stack = FrameStack(3, 2, 4)
     assert stack.reset(np.ones((2, 4))).shape == (2, 12)
 
 
-def test_target_encoding_follows_the_last_target_reached():
-    trajectory, context = _demo("planar-reacher")
+def test_target_encoding_marks_the_highest_target_reached_so_far():
+    """The paper's code's encoding: 2-dim one-hot of the highest-numbered target whose sphere the end
+    effector has entered at any step so far (sticky), zeros before any; checked on a demonstration and on
+    a path that enters target 2, then target 1 again."""
     task = get_task("planar-reacher")
-    env = VigorEnv("planar-reacher", target_encoding=True, dtype=np.float64)
-    observation, _ = env.reset(options={"context": context})
-    encodings = [observation[-3:]]
-    for action in env.batch.actions_of(trajectory[None])[0]:
-        encodings.append(env.step(action)[0][-3:])
+    trajectory, context = _demo("planar-reacher")
     distances = task.target_distances(trajectory[None], context[None])[0].numpy()  # [T, 2]
     inside = distances <= task.target_radius
-    last = 0
-    for t in range(30):
-        last = 2 if inside[t, 1] else 1 if inside[t, 0] else last
-        np.testing.assert_array_equal(encodings[t + 1], np.eye(3)[last])
-    assert inside[:, 0].any() and np.argmax(encodings[-1]) == 2  # a demonstration visits both targets
+    back = trajectory.copy()
+    second = int(np.flatnonzero(inside[:, 1])[0])
+    first = int(np.flatnonzero(inside[:, 0])[0])
+    back[second + 1 :] = trajectory[first]  # enters target 2, then returns to target 1 and stays there
+    for path in (trajectory, back):
+        env = VigorEnv("planar-reacher", target_encoding=True, dtype=np.float64)
+        observation, _ = env.reset(options={"context": context})
+        encodings = [observation[-2:]]
+        for action in env.batch.actions_of(path[None])[0]:
+            encodings.append(env.step(action)[0][-2:])
+        inside = task.target_distances(path[None], context[None])[0].numpy() <= task.target_radius
+        start_inside = (
+            task.target_distances(task.promp.start_position[None, None], context[None])[0, 0].numpy()
+            <= task.target_radius
+        )
+        reached = start_inside.copy()
+        for t in range(30):
+            reached |= inside[t]
+            expected = [0.0, 1.0] if reached[1] else [1.0, 0.0] if reached[0] else [0.0, 0.0]
+            np.testing.assert_array_equal(encodings[t + 1], expected)
+        np.testing.assert_array_equal(encodings[-1], [0.0, 1.0])  # a demonstration visits both targets
+
+
+@pytest.mark.parametrize("task_name", ["planar-reacher", "panda-reacher"])
+def test_action_terms_of_a_frame_belong_to_the_actions_taken(task_name):
+    """As in the paper's code: the frame after step t >= 1 has the velocity term of action a_{t-1} (the
+    first step's included: the path starts at the start configuration), the acceleration term from step 2
+    on the change of the action; reset's frame has both zero. The frame is the task's descriptors of the
+    path from the start configuration."""
+    task = get_task(task_name)
+    trajectory, context = _demo(task_name)
+    env = VigorEnv(task_name, dtype=np.float64)
+    frames = [env.reset(options={"context": context})[0]]
+    actions = env.batch.actions_of(trajectory[None])[0]
+    for action in actions:
+        frames.append(env.step(action)[0])
+    frames = np.stack(frames)  # [T + 1, F + 1]
+    path = np.concatenate((task.promp.start_position[None], trajectory))[None]  # [1, T + 1, dof]
+    expected = task.descriptors(path, context[None])[0].numpy()  # [T + 1, F]
+    np.testing.assert_allclose(frames[:, :-1], expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        frames[:, -1], np.arange(31 if task_name == "planar-reacher" else 51) / task.num_steps
+    )
+    velocity, acceleration = frames[:, -3], frames[:, -2]
+    assert velocity[0] == acceleration[0] == acceleration[1] == 0.0
+    assert velocity[1] > 0 and acceleration[2] > 0  # the first action's and the first change's terms
+    # the terms grow with the actions' squares: doubling the first action quadruples its velocity term
+    twice = VigorEnv(task_name, dtype=np.float64)
+    twice.reset(options={"context": context})
+    np.testing.assert_allclose(twice.step(2 * actions[0])[0][-3], 4 * velocity[1], rtol=1e-12)
 
 
 @pytest.mark.parametrize("task_name", ["planar-reacher", "panda-reacher"])

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from vigor.discriminator import DiscriminatorEnsemble
-from vigor.discriminator import nets
+from vigor.discriminator import DiscriminatorEnsemble, nets
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import fit_quadratic_surrogate, more_step

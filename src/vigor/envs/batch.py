@@ -10,7 +10,8 @@ any step, target 2 at the end; the box's pose after the push); the imitation met
 keeps the environments honest benchmarks for reinforcement learning.
 
 **Frame stacking** (1-5 frames): the observation is the last ``k`` frames, oldest first, flattened; after
-reset every slot holds the first frame.
+reset the slots before the first frame hold zeros, as Stable-Baselines3's ``VecFrameStack`` pads them (the
+paper's code stacked its frames with it).
 """
 
 from __future__ import annotations
@@ -47,8 +48,10 @@ class FrameStack:
         self.frames = np.zeros((num_envs, num_frames, frame_size))
 
     def reset(self, frame: np.ndarray) -> np.ndarray:
-        """Fill every slot with the first frames ``[N, F]``; returns the observations ``[N, k F]``."""
-        self.frames[:] = frame[:, None]
+        """Zeros in every slot but the last, which gets the first frames ``[N, F]``; returns the observations
+        ``[N, k F]``."""
+        self.frames[:] = 0.0
+        self.frames[:, -1] = frame
         return self.observation()
 
     def push(self, frame: np.ndarray) -> np.ndarray:

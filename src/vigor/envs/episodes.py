@@ -14,16 +14,23 @@ dimensions, ``F`` observation entries of one frame, ``A`` action entries.
 ProMP trajectory, whose first position lies a little off the start, is reproduced exactly by its finite
 differences. One frame is::
 
-    [descriptors of the current step (task.descriptors of q_0..q_t, last step), t / T,
-     (none, target 1, target 2) one-hot of the target last reached (option target_encoding),
-     q_t and the context (option joint_state)]
+    [descriptors of the current step (task.descriptors of q_{-1}, q_0..q_{t-1}, last step), t / T,
+     (target 1, target 2) one-hot of the highest target reached so far (option target_encoding),
+     q_{t-1} and the context (option joint_state)]
+
+where ``t`` counts the steps done. The descriptors are those of the path *from the start configuration*
+``q_{-1}``, so their action terms sit at the step they refer to, as in the paper's code: the velocity term
+of the frame after step ``t >= 1`` is the one of action ``a_{t-1} = q_{t-1} - q_{t-2}`` (the first step's
+included), the acceleration term from the second step on the change ``a_{t-1} - a_{t-2}``; the frame
+after reset describes the start configuration alone (for the ``geometric`` descriptors: its distances to
+both targets and zero velocity and acceleration terms). The target encoding is the paper's code's too:
+once the end effector has entered a target's sphere (radius ``task.target_radius``) the target counts as
+reached for the rest of the episode, and the one-hot marks the highest-numbered target reached (all zero
+before any).
 
 The paper's observation is the first two parts (appendix B.2); it does not show the arm's configuration,
 so two states with the same distances and speeds look alike. ``joint_state`` makes the observation a
 Markov state (for experiments and for the behaviour test of BC(S)), not the paper's setting.
-
-where ``t`` counts the steps done; the frame after reset describes the start configuration alone (for the
-``geometric`` descriptors: its distances to both targets and zero velocity and acceleration terms).
 
 **Box Pusher** (:class:`BoxPusherEpisodes`): the action of step 0 is the rod's planned start relative to
 the box's start centre, later actions are planned rod velocities, both in the task's descriptor unit
@@ -171,12 +178,11 @@ class ReacherEpisodes(Episodes):
     Args:
         task: the task; ``target_encoding`` needs a :class:`~vigor.tasks.two_target.TwoTargetReacher`.
         num_envs: ``N``.
-        target_encoding: append the one-hot ``(none, target 1, target 2)`` of the target whose sphere
-            (radius ``task.target_radius``) the end effector was in most recently (target 2 where it is
-            in both).
+        target_encoding: append the one-hot ``(target 1, target 2)`` of the highest target whose sphere
+            (radius ``task.target_radius``) the end effector has entered so far (zeros before any).
         action_bound: the bound of the increments (rad per step).
-        joint_state: append the joint configuration ``q_t`` (the start configuration after reset) and the
-            context to every frame.
+        joint_state: append the joint configuration ``q_{t-1}`` (the start configuration after reset) and
+            the context to every frame.
     """
 
     def __init__(
@@ -195,8 +201,8 @@ class ReacherEpisodes(Episodes):
         self.start = task.promp.start_position
         self.action_size = task.promp.num_dof
         state_size = self.action_size + task.context_dim if joint_state else 0
-        self.observation_size = task.num_features + 1 + (3 if target_encoding else 0) + state_size
-        self.last_target = np.zeros(num_envs, dtype=np.int64)  # 0: none, 1 or 2: that target
+        self.observation_size = task.num_features + 1 + (2 if target_encoding else 0) + state_size
+        self.reached = np.zeros((num_envs, 2), dtype=bool)  # [N, target]: entered at some step so far
 
     def actions_of(self, trajectories: np.ndarray) -> np.ndarray:
         trajectories = np.asarray(trajectories, dtype=np.float64)
@@ -212,23 +218,25 @@ class ReacherEpisodes(Episodes):
         return np.asarray(positions, dtype=np.float64) - previous
 
     def _start_frame(self) -> np.ndarray:
-        self.last_target = np.zeros(self.num_envs, dtype=np.int64)
+        self.reached = np.zeros_like(self.reached)
         return self._observe(np.tile(self.start, (self.num_envs, 1, 1)))
 
     def _frame(self) -> np.ndarray:
-        return self._observe(self.positions[:, : self.t])
+        start = np.tile(self.start, (self.num_envs, 1, 1))
+        return self._observe(np.concatenate((start, self.positions[:, : self.t]), axis=1))
 
-    def _observe(self, so_far: np.ndarray) -> np.ndarray:
-        """The frame ``[N, F]`` of the trajectories so far ``[N, t, dof]`` at their last step."""
-        descriptors = self.task.descriptors(so_far, self.contexts)[:, -1].detach().cpu().numpy()
+    def _observe(self, path: np.ndarray) -> np.ndarray:
+        """The frame ``[N, F]`` of the paths from the start configuration ``[N, t + 1, dof]`` at their last
+        step."""
+        descriptors = self.task.descriptors(path, self.contexts)[:, -1].detach().cpu().numpy()
         parts = [descriptors, self._time()]
         if self.target_encoding:
-            distances = self.task.target_distances(so_far[:, -1:], self.contexts)[:, 0].detach().cpu().numpy()
-            inside = distances <= self.task.target_radius  # [N, 2]
-            self.last_target = np.where(inside[:, 1], 2, np.where(inside[:, 0], 1, self.last_target))
-            parts.append(np.eye(3)[self.last_target])
+            distances = self.task.target_distances(path[:, -1:], self.contexts)[:, 0].detach().cpu().numpy()
+            self.reached |= distances <= self.task.target_radius  # [N, 2]
+            highest = np.where(self.reached[:, 1], 1, np.where(self.reached[:, 0], 0, -1))
+            parts.append(np.eye(2)[highest] * (highest >= 0)[:, None])
         if self.joint_state:
-            parts += [so_far[:, -1], self.contexts]
+            parts += [path[:, -1], self.contexts]
         return np.concatenate(parts, axis=1)
 
 
