@@ -13,13 +13,17 @@ from typer.testing import CliRunner
 
 pytest.importorskip("imitation")
 
+from imitation.util import networks  # noqa: E402
+
 from vigor.cli import app  # noqa: E402
 from vigor.demos.builtin import builtin_dataset  # noqa: E402
 from vigor.demos.dataset import save_dataset  # noqa: E402
 from vigor.errors import UserError  # noqa: E402
+from vigor.evaluation import split_summary  # noqa: E402
 from vigor.methods import METHODS  # noqa: E402
 from vigor.methods.state_action import imitation_logger  # noqa: E402
-from vigor.runner import prepare, resolve_config, train  # noqa: E402
+from vigor.runner import evaluate_run, prepare, resolve_config, train  # noqa: E402
+from vigor.runs import RunDirectory  # noqa: E402
 from vigor.runtime import PhaseTimer  # noqa: E402
 from vigor.tasks import get_task  # noqa: E402
 
@@ -81,7 +85,13 @@ def test_packaged_configs_hold_tables_4_5_8(task):
     }
     assert (g.discriminator_layers, g.discriminator_width, g.discriminator_batch_size, g.policy_batch_size,
             g.total_timesteps, gail.env.frame_stack) == table8[task]  # fmt: skip
-    assert (g.policy_layers, g.policy_width, g.n_steps) == (2, 32, 2048)
+    # the paper's code's round: 2048 generator steps (1 environment there, 8 x 256 here), 2 discriminator
+    # updates with Adam at imitation's default 1e-3, VecNormalize on observations and rewards
+    assert (g.policy_layers, g.policy_width, g.n_steps * g.num_envs) == (2, 32, 2048)
+    assert (g.discriminator_updates, g.discriminator_learning_rate, g.normalize) == (2, 1e-3, "obs_reward")
+    assert gail.gail.actions == bcs.bc.actions == "mean" and gmm.bc.actions == "sample"
+    rounds = {"planar-reacher": 488, "panda-reacher": 1464, "box-pusher": 488}
+    assert METHODS["gail"](gail, get_task(task), None).num_iterations == rounds[task]
     encoding = {"planar-reacher": (False, False, True), "panda-reacher": (True, True, False)}
     if task in encoding:
         assert (bcs.env.target_encoding, gmm.env.target_encoding, gail.env.target_encoding) == encoding[task]
@@ -99,10 +109,19 @@ def test_cli_run_directory_and_evaluate(method, tmp_path):
         assert (out / name).is_file(), name
     assert (out / "plots" / "test_policies.png").is_file() and (out / "imitation").is_dir()
     summary = json.loads((out / "summary.json").read_text())
-    for split in ("train", "test"):
-        assert {"success_rate", "success_rate_per_component", "distinct_solutions"} <= set(summary[split])
+    # both evaluation modes of the paper's code: BC(S) and GAIL headline the mean action, BC-GMM(S) the
+    # samples of each fixed component; the other mode beside it
+    other = "mean_action" if method == "bcgmm-s" else "sampled"
     components = 5 if method == "bcgmm-s" else 1
-    assert len(summary["test"]["success_rate_per_component"]) == components
+    for split in ("train", "test"):
+        for suffix in ("", f"_{other}"):
+            keys = {
+                f"{key}{suffix}"
+                for key in ("success_rate", "success_rate_per_component", "distinct_solutions")
+            }
+            assert keys <= set(summary[split])
+            assert len(summary[split][f"success_rate_per_component{suffix}"]) == components
+    assert f"test/success_rate_{other}" in (out / "metrics.csv").read_text().splitlines()[0]
     lines = (out / "metrics.csv").read_text().splitlines()
     header = lines[0]
     # the method's own loop length (config.iterations, which it ignores, is 301)
@@ -116,12 +135,16 @@ def test_cli_run_directory_and_evaluate(method, tmp_path):
     assert result.exit_code == 0, result.output
 
 
-def test_gail_resume_after_interruption_is_bit_identical(tmp_path):
-    config = resolve_config("planar-reacher", "gail", overrides=TINY["gail"])
+@pytest.mark.parametrize("normalize", ["none", "obs_reward"])
+def test_gail_resume_after_interruption_is_bit_identical(tmp_path, normalize):
+    # 4 x 45 steps a round: every round ends mid-episode (30 steps), so the next one must start afresh
+    # in the interrupted and the uninterrupted run alike
+    overrides = [*TINY["gail"], "gail.n_steps=45", "gail.total_timesteps=900", f"gail.normalize={normalize}"]
+    config = resolve_config("planar-reacher", "gail", overrides=overrides)
     full = train(config, tmp_path / "full")
 
     def stop(done, total, row):
-        if done >= 2 * 60 * 4:
+        if done >= 2 * 45 * 4:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -132,7 +155,26 @@ def test_gail_resume_after_interruption_is_bit_identical(tmp_path):
     assert resumed["test"] == full["test"] and resumed["train"] == full["train"]
     rows = [(tmp_path / name / "metrics.csv").read_text().splitlines() for name in ("full", "cut")]
     strip = [[",".join(line.split(",")[2:]) for line in table] for table in rows]  # without wall time
-    assert strip[0] == strip[1]
+    assert strip[0] == strip[1] and len(strip[0]) == 1 + 5
+
+
+@pytest.mark.parametrize("normalize", ["none", "obs", "obs_reward"])
+def test_gail_normalisation_is_part_of_the_run(tmp_path, normalize):
+    """Each ``gail.normalize`` setting trains; the observation statistics it learnt are in the checkpoint,
+    so re-evaluating the final checkpoint (``vigor evaluate``) gives the summary of training itself."""
+    overrides = [*TINY["gail"], f"gail.normalize={normalize}"]
+    config = resolve_config("planar-reacher", "gail", overrides=overrides)
+    summary = train(config, tmp_path / "run")
+    _, _, _, splits = evaluate_run(RunDirectory(tmp_path / "run"))
+    task = get_task("planar-reacher")
+    for split in ("train", "test"):
+        assert split_summary(task, splits[split]) == summary[split]
+        assert {"success_rate", "success_rate_sampled", "distinct_solutions_sampled"} <= set(summary[split])
+    state = torch.load(tmp_path / "run" / "checkpoints" / "state.pt", weights_only=True)
+    assert (state["observation_stats"] is None) == (normalize == "none")
+    assert (state["return_stats"] is None) == (normalize != "obs_reward")
+    if normalize != "none":
+        assert state["observation_stats"]["count"] > 960  # every generator step (and reset) updated them
 
 
 def test_gail_discriminator_separates_expert_from_random_policy(tmp_path):
@@ -146,11 +188,15 @@ def test_gail_discriminator_separates_expert_from_random_policy(tmp_path):
     method.setup()
     method.gail.logger = imitation_logger(tmp_path)
     method.gail.train_gen(method.gail.gen_train_timesteps)  # random-policy transitions
-    for _ in range(150):
-        method.gail.train_disc()
+    with networks.training(method.gail.reward_train):
+        for _ in range(150):
+            method.train_discriminator()
     generated = method.gail._gen_replay_buffer.sample(len(method.transitions))
     other = {k: getattr(generated, k) for k in ("obs", "acts", "next_obs", "dones")}
     expert = {k: getattr(method.transitions, k) for k in ("obs", "acts", "next_obs", "dones")}
+    # the generator's transitions are stored normalised (gail.normalize): the experts' as the discriminator
+    # sees them
+    expert["obs"], expert["next_obs"] = method.observe(expert["obs"]), method.observe(expert["next_obs"])
     assert method.discriminator_accuracy(expert, other) > 0.9
 
 

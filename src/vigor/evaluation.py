@@ -13,7 +13,7 @@ Shapes: ``C`` contexts, ``K`` components, ``S`` samples, ``T`` steps, ``P`` end-
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -31,11 +31,16 @@ class PolicyEvaluation:
         component_metrics: metric name -> ``[C, K]`` mean over each component's samples.
         mean_paths: ``[C, K, T, P]`` mean end-effector path of each component's samples.
         sample_paths: ``[C, K, S, T, P]`` the samples' end-effector paths (for plots).
+        variants: the same policies evaluated another way, by suffix: the state-action methods report
+            their mean-action and their sampled-action episodes side by side (``sampled``,
+            ``mean_action``); ``summary.json`` and ``metrics.csv`` hold each variant's entries with the
+            suffix (``success_rate_sampled``, ...).
     """
 
     component_metrics: dict[str, np.ndarray]
     mean_paths: np.ndarray
     sample_paths: np.ndarray
+    variants: dict[str, PolicyEvaluation] = field(default_factory=dict)
 
 
 def evaluate_policies(
@@ -112,6 +117,8 @@ def split_summary(task: Task, evaluation: PolicyEvaluation) -> dict[str, object]
     summary["distinct_solutions"] = distinct_solutions(
         metrics["success_rate"], evaluation.mean_paths, task.versatility_threshold
     )
+    for suffix, variant in evaluation.variants.items():
+        summary.update({f"{key}_{suffix}": value for key, value in split_summary(task, variant).items()})
     return summary
 
 

@@ -87,6 +87,19 @@ class VigorVecEnv(VecEnv):
         self.reset_infos = [{"context": context.copy()} for context in contexts]
         return observations
 
+    def generator_states(self) -> list[dict[str, Any]]:
+        """The episodes' context generators, as plain values (for checkpoints)."""
+        return [generator.bit_generator.state for generator in self._generators]
+
+    def set_generator_states(self, states: Sequence[dict[str, Any]]) -> None:
+        """Restore :meth:`generator_states`; seeds given to ``seed()`` but not yet used by a reset are
+        dropped, so the next reset continues these generators."""
+        if len(states) != self.num_envs:
+            raise ValueError(f"need {self.num_envs} generator states, got {len(states)}")
+        for generator, state in zip(self._generators, states, strict=True):
+            generator.bit_generator.state = state
+        self._reset_seeds()
+
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
 

@@ -1,26 +1,45 @@
 """GAIL (paper appendix E.2, Table 8): imitation's ``adversarial.gail.GAIL`` with a ``BasicRewardNet``
-discriminator and a Stable-Baselines3 ``PPO`` generator on the batched vector environment.
+discriminator and a Stable-Baselines3 ``PPO`` generator on the batched vector environment, run as the
+paper's code ran it.
 
 One iteration of the shared driver is one GAIL round: a PPO rollout of ``gail.n_steps`` steps in each of
 ``gail.num_envs`` episodes in lockstep (with PPO's update on it), then ``gail.discriminator_updates``
 discriminator steps on ``gail.discriminator_batch_size`` expert and as many generator transitions. The
-generator's reward is imitation's GAIL reward from the discriminator's logits; the environment's own
+paper's code ran one environment of 2048 steps per round (488 rounds for 1e6 steps), two discriminator
+updates per round with Adam at 1e-3 (imitation's defaults then); the packaged configs keep those 2048
+steps per round as 8 x 256 (the batched environment's speed) and the discriminator settings.
+The generator's reward is imitation's GAIL reward from the discriminator's logits; the environment's own
 reward is never used. The expert transitions are the demonstrations replayed through the environment
 (:func:`vigor.envs.experiment_transitions`, actions normalised to ``[-1, 1]``); the generator's episodes
 start at the train contexts (``gail.contexts: train``, where the expert data is) or at contexts drawn
 from the task (``sampled``).
 
-Checkpoints hold everything a round depends on, so ``--resume`` continues a killed run bit-identically:
-the PPO policy and its Adam state, the reward net (with its running input normalisation) and its Adam
-state, the counters, the in-flight episodes (a round of 2048 steps ends mid-episode), PPO's last
-observations, the expert minibatch sampler and NumPy's global generator (PPO's minibatch shuffles and
-imitation's replay-buffer draws use it; torch's is the driver's). Expert minibatches are drawn without
-replacement from a fresh shuffle per pass (as imitation's data loader), by a sampler whose state is plain.
+**Normalisation** (``gail.normalize``): the imitation of the paper's code (its master branch of early
+2022) ran the generator in SB3's ``VecNormalize``: observations (running mean and variance, which the
+expert observations of each discriminator batch are normalised with too) and rewards (the running
+discounted return's variance). ``obs_reward`` (the default) does that, ``obs`` only the observations;
+with either the discriminator sees those normalised observations and raw actions, as then. ``none``
+normalises nothing for the generator and gives the discriminator imitation's ``RunningNorm`` on its
+inputs instead. Evaluation feeds the policy the observations normalised with the statistics of
+training (they are part of the checkpoint).
+
+**Checkpoints** hold only what the libraries expose: the PPO policy (with its value network) and its
+Adam state, the reward net and its Adam state, ``VecNormalize``'s running statistics, PPO's time-step
+counter, the environments' and the expert sampler's generators and NumPy's global generator (PPO's
+minibatch shuffles and imitation's replay-buffer draws use it; torch's is the driver's). A run resumes at
+a round boundary bit-identically, because **every round starts with fresh episodes**: the generator's
+environment is reset before each rollout (SB3's ``set_env(..., force_reset=True)``), so no in-flight
+episode, buffered partial trajectory or last observation lives inside SB3 or imitation across rounds.
+The episodes cut at the end of a round (256 steps are 8 planar episodes and 16 steps) are truncated as
+any PPO rollout's end is, bootstrapped from the value of their last observation. Expert minibatches are
+drawn without replacement from a fresh shuffle per pass (as imitation's data loader) by our sampler,
+handed to imitation's ``train_disc`` round by round.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
@@ -53,7 +72,7 @@ class GailConfig:
     """GAIL's generator (PPO) and discriminator (imitation's ``BasicRewardNet``)."""
 
     total_timesteps: Annotated[int, Range(1, 10**10)] = 1_000_000  #: environment steps of the generator
-    n_steps: Annotated[int, Range(1, 1_000_000)] = 2048  #: PPO rollout length per environment
+    n_steps: Annotated[int, Range(1, 1_000_000)] = 256  #: PPO rollout length per environment and round
     num_envs: Annotated[int, Range(1, 4096)] = 8  #: episodes in lockstep
     policy_layers: Annotated[int, Range(0, 64)] = 2
     policy_width: Width = 32
@@ -63,15 +82,19 @@ class GailConfig:
     discriminator_layers: Annotated[int, Range(0, 64)] = 2
     discriminator_width: Width = 32
     discriminator_batch_size: Annotated[int, Range(1, 10**8)] = 128
-    discriminator_learning_rate: Rate = 3e-4
-    discriminator_updates: Annotated[int, Range(1, 10_000)] = 4  #: discriminator steps per round
+    discriminator_learning_rate: Rate = 1e-3  #: imitation's default (Adam's), which the paper's code kept
+    discriminator_updates: Annotated[int, Range(1, 10_000)] = 2  #: discriminator steps per round
     contexts: Literal["train", "sampled"] = "train"  #: where the generator's episodes start
-    actions: ActionChoice = "sample"  #: evaluation: draw actions from the policy, or take its mean
+    #: SB3 VecNormalize around the generator: observations and rewards, observations only, or nothing
+    normalize: Literal["none", "obs", "obs_reward"] = "obs_reward"
+    #: the initial log standard deviation of PPO's Gaussian (SB3's log_std_init; normalised action units)
+    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
+    actions: ActionChoice = "mean"  #: the headline evaluation: the policy's mean action, or samples
 
 
 class ExpertBatches:
-    """Endless expert minibatches (imitation's ``TransitionMapping``): each pass over the ``M``
-    transitions in a fresh random order, ``batch_size`` at a time, the last incomplete batch dropped."""
+    """Expert minibatches (imitation's ``TransitionMapping``): each pass over the ``M`` transitions in a
+    fresh random order, ``batch_size`` at a time, the last incomplete batch dropped."""
 
     def __init__(self, transitions: Any, batch_size: int, seed: int) -> None:
         self.arrays = {
@@ -85,15 +108,17 @@ class ExpertBatches:
         self.order = np.zeros(0, dtype=np.int64)
         self.position = 0
 
-    def __iter__(self) -> ExpertBatches:
-        return self
-
-    def __next__(self) -> dict[str, np.ndarray]:
+    def batch(self, observe: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """The next minibatch, its ``obs`` and ``next_obs`` mapped by ``observe`` (the generator's
+        observation normalisation at this moment) when given."""
         if self.position + self.batch_size > len(self.order):
             self.order, self.position = self.rng.permutation(len(self.arrays["obs"])), 0
         index = self.order[self.position : self.position + self.batch_size]
         self.position += self.batch_size
-        return {key: value[index] for key, value in self.arrays.items()}
+        batch = {key: value[index] for key, value in self.arrays.items()}
+        if observe is not None:
+            batch["obs"], batch["next_obs"] = observe(batch["obs"]), observe(batch["next_obs"])
+        return batch
 
     def state_dict(self) -> dict[str, Any]:
         return {"rng": self.rng.bit_generator.state, "order": self.order.tolist(), "position": self.position}
@@ -102,6 +127,21 @@ class ExpertBatches:
         self.rng.bit_generator.state = state["rng"]
         self.order = np.asarray(state["order"], dtype=np.int64)
         self.position = int(state["position"])
+
+
+def _running_stats(stats: Any) -> dict[str, torch.Tensor]:
+    """SB3's ``RunningMeanStd`` as tensors (weights-only checkpoints hold no numpy arrays)."""
+    return {
+        "mean": torch.as_tensor(np.array(stats.mean, dtype=np.float64)),
+        "var": torch.as_tensor(np.array(stats.var, dtype=np.float64)),
+        "count": torch.tensor(float(stats.count), dtype=torch.float64),
+    }
+
+
+def _load_running_stats(stats: Any, state: dict[str, torch.Tensor]) -> None:
+    stats.mean = state["mean"].numpy().copy()
+    stats.var = state["var"].numpy().copy()
+    stats.count = float(state["count"])
 
 
 class Gail(Method):
@@ -131,6 +171,7 @@ class Gail(Method):
         from imitation.rewards.reward_nets import BasicRewardNet
         from imitation.util.networks import RunningNorm
         from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import VecNormalize
 
         config, gail = self.config, self.config.gail
         seed_everything(config.seed)
@@ -142,28 +183,55 @@ class Gail(Method):
         self.venv = module.VigorVecEnv(
             self.task, gail.num_envs, seed=config.seed, contexts=contexts, **self.options
         )
+        self.observation_norm = None
+        generator_env = self.venv
+        if gail.normalize != "none":
+            self.observation_norm = VecNormalize(self.venv, norm_obs=True, norm_reward=False)
+            generator_env = self.observation_norm
         self.ppo = PPO(
-            "MlpPolicy", self.venv, learning_rate=gail.policy_learning_rate, n_steps=gail.n_steps,
+            "MlpPolicy", generator_env, learning_rate=gail.policy_learning_rate, n_steps=gail.n_steps,
             batch_size=gail.policy_batch_size, n_epochs=gail.policy_epochs,
             policy_kwargs={"net_arch": {"pi": [gail.policy_width] * gail.policy_layers,
-                                        "vf": [gail.policy_width] * gail.policy_layers}},
+                                        "vf": [gail.policy_width] * gail.policy_layers},
+                           "log_std_init": gail.log_std_init},
             seed=config.seed, device="cpu", verbose=0,
         )  # fmt: skip
         reward_net = BasicRewardNet(
-            self.venv.observation_space, self.venv.action_space, normalize_input_layer=RunningNorm,
+            generator_env.observation_space, generator_env.action_space,
+            normalize_input_layer=RunningNorm if gail.normalize == "none" else None,
             hid_sizes=(gail.discriminator_width,) * gail.discriminator_layers,
         )  # fmt: skip
+        optimizers: list[torch.optim.Optimizer] = []
+
+        def discriminator_optimizer(parameters: Any, **kwargs: Any) -> torch.optim.Optimizer:
+            # imitation builds the discriminator's optimiser itself; this keeps a public handle on it
+            optimizers.append(torch.optim.Adam(parameters, **kwargs))
+            return optimizers[-1]
+
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*Monitor.*")  # episode statistics come from info
             self.gail = GAIL(
                 demonstrations=self.transitions.to_imitation(), demo_batch_size=gail.discriminator_batch_size,
-                venv=self.venv, gen_algo=self.ppo, reward_net=reward_net,
+                venv=generator_env, gen_algo=self.ppo, reward_net=reward_net,
                 n_disc_updates_per_round=gail.discriminator_updates,
+                disc_opt_cls=discriminator_optimizer,
                 disc_opt_kwargs={"lr": gail.discriminator_learning_rate},
                 custom_logger=imitation_logger(None), allow_variable_horizon=False,
             )  # fmt: skip
+        self.discriminator_optimizer = optimizers[0]
+        self.reward_norm = None
+        if gail.normalize == "obs_reward":
+            # around imitation's reward wrapper: PPO learns from the normalised GAIL reward
+            self.reward_norm = VecNormalize(self.gail.venv_wrapped, norm_obs=False, norm_reward=True)
+            self.gail.venv_train = self.reward_norm
         self.expert = ExpertBatches(self.transitions, gail.discriminator_batch_size, config.seed)
-        self.gail._endless_expert_iterator = self.expert
+
+    def observe(self, observations: np.ndarray) -> np.ndarray:
+        """The policy's (and the discriminator's) view of raw observations ``[N, F]``: normalised with the
+        generator's running statistics (without updating them) where ``gail.normalize`` says so."""
+        if self.observation_norm is None:
+            return observations
+        return self.observation_norm.normalize_obs(observations).astype(observations.dtype, copy=False)
 
     def prepare(self, run: RunDirectory, checkpoint: dict | None, clock: RunClock, save: Any) -> None:
         """Send imitation's (and PPO's) logger into the run directory, one folder per start of the run."""
@@ -175,27 +243,34 @@ class Gail(Method):
 
         gail = self.gail
         with timer("generator"):
-            gail.train_gen(gail.gen_train_timesteps)
-        stats = []
+            self.ppo.set_env(gail.venv_train, force_reset=True)  # fresh episodes (module docstring)
+            gail.train_gen(self.round_steps)
         with timer("discriminator"), networks.training(gail.reward_train):
-            for _ in range(gail.n_disc_updates_per_round):
-                stats.append(gail.train_disc())
-        gail.logger.dump(gail._global_step)
+            stats = [self.train_discriminator() for _ in range(self.config.gail.discriminator_updates)]
+        gail.logger.dump(iteration)
         row = {"gail/timesteps": float(self.ppo.num_timesteps)}
         for key in ("disc_loss", "disc_acc", "disc_acc_expert", "disc_acc_gen"):
             row[f"gail/{key}"] = float(np.mean([s[key] for s in stats]))
         return row
+
+    def train_discriminator(self) -> dict[str, float]:
+        """One discriminator update (imitation's ``train_disc``) on our next expert minibatch, normalised
+        as the generator's observations are, and generator transitions of the last round; its stats."""
+        observe = None if self.observation_norm is None else self.observe
+        return self.gail.train_disc(expert_samples=self.expert.batch(observe))
 
     def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
         config = self.config
         return evaluate_splits_closed_loop(
             self.task, self.ppo.policy, self.data, config.evaluation.samples_per_component,
             config.seed, iteration, self.options, config.gail.actions,
+            None if self.observation_norm is None else self.observe,
         )  # fmt: skip
 
     def discriminator_accuracy(self, expert: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> float:
         """The fraction of ``expert`` and ``other`` transitions (``obs``, ``acts``, ``next_obs``, ``dones``,
-        each ``[M, ...]``) the discriminator classifies right (expert: logit > 0)."""
+        each ``[M, ...]``, as the discriminator sees them) the discriminator classifies right (expert:
+        logit > 0)."""
         gail = self.gail
         with torch.no_grad():
             logits = [
@@ -212,79 +287,36 @@ class Gail(Method):
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        ppo, gail, venv = self.ppo, self.gail, self.venv
-        episodes = venv.batch.episodes
+        ppo = self.ppo
         return {
             "policy": ppo.policy.state_dict(),
             "policy_optimizer": ppo.policy.optimizer.state_dict(),
-            "reward_net": gail._reward_net.state_dict(),
-            "reward_optimizer": gail._disc_opt.state_dict(),
-            "counters": {
-                "num_timesteps": ppo.num_timesteps,
-                "n_updates": ppo._n_updates,
-                "episode_num": ppo._episode_num,
-                "global_step": gail._global_step,
-                "disc_step": gail._disc_step,
-            },  # fmt: skip
-            "last_obs": None if ppo._last_obs is None else torch.as_tensor(ppo._last_obs).clone(),
-            "last_episode_starts": None
-            if ppo._last_episode_starts is None
-            else torch.as_tensor(ppo._last_episode_starts).clone(),
-            "episodes": {
-                key: torch.as_tensor(value).clone()
-                for key, value in vars(episodes).items()
-                if isinstance(value, np.ndarray)
-            },
-            "episode_step": episodes.t,
-            "frames": torch.as_tensor(venv.batch.frames.frames).clone(),
-            "env_generators": [generator.bit_generator.state for generator in venv._generators],
-            "buffer_timesteps": torch.as_tensor(gail.venv_buffering._timesteps).clone()
-            if gail.venv_buffering._timesteps is not None
-            else None,
-            "cumulative_reward": torch.as_tensor(gail.venv_wrapped._cumulative_rew).clone(),
+            "reward_net": self.gail.reward_train.state_dict(),
+            "reward_optimizer": self.discriminator_optimizer.state_dict(),
+            "num_timesteps": int(ppo.num_timesteps),
+            "observation_stats": None
+            if self.observation_norm is None
+            else _running_stats(self.observation_norm.obs_rms),
+            "return_stats": None if self.reward_norm is None else _running_stats(self.reward_norm.ret_rms),
+            "env_generators": self.venv.generator_states(),
             "expert_batches": self.expert.state_dict(),
             "numpy_global": numpy_global_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        ppo, gail = self.ppo, self.gail
+        ppo = self.ppo
         ppo.policy.load_state_dict(state["policy"])
         ppo.policy.optimizer.load_state_dict(state["policy_optimizer"])
-        gail._reward_net.load_state_dict(state["reward_net"])
-        gail._disc_opt.load_state_dict(state["reward_optimizer"])
-        counters = state["counters"]
-        ppo.num_timesteps, ppo._n_updates = int(counters["num_timesteps"]), int(counters["n_updates"])
-        ppo._episode_num = int(counters["episode_num"])
-        gail._global_step, gail._disc_step = int(counters["global_step"]), int(counters["disc_step"])
+        self.gail.reward_train.load_state_dict(state["reward_net"])
+        self.discriminator_optimizer.load_state_dict(state["reward_optimizer"])
+        ppo.num_timesteps = int(state["num_timesteps"])
+        if self.observation_norm is not None:
+            _load_running_stats(self.observation_norm.obs_rms, state["observation_stats"])
+        if self.reward_norm is not None:
+            _load_running_stats(self.reward_norm.ret_rms, state["return_stats"])
+        self.venv.set_generator_states(state["env_generators"])
         self.expert.load_state_dict(state["expert_batches"])
         set_numpy_global_state(state["numpy_global"])
-        if state["last_obs"] is not None:
-            self._restore_episodes(state)
-
-    def _restore_episodes(self, state: dict[str, Any]) -> None:
-        """The in-flight episodes, and the wrappers' and PPO's view of them, as if never interrupted."""
-        from imitation.data import rollout
-
-        ppo, gail, venv = self.ppo, self.gail, self.venv
-        episodes = venv.batch.episodes
-        for key, value in state["episodes"].items():
-            setattr(episodes, key, value.numpy().copy())
-        episodes.t = int(state["episode_step"])
-        venv.batch.frames.frames = state["frames"].numpy().copy()
-        for generator, generator_state in zip(venv._generators, state["env_generators"], strict=True):
-            generator.bit_generator.state = generator_state
-        venv._reset_seeds()
-        observations = state["last_obs"].numpy().copy()
-        ppo._last_obs = observations
-        ppo._last_episode_starts = state["last_episode_starts"].numpy().copy()
-        buffering = gail.venv_buffering
-        buffering._init_reset = True
-        buffering._traj_accum = rollout.TrajectoryAccumulator()
-        for i, observation in enumerate(observations):
-            buffering._traj_accum.add_step({"obs": observation}, key=i)
-        buffering._timesteps = state["buffer_timesteps"].numpy().copy()
-        gail.venv_wrapped._old_obs = observations.copy()
-        gail.venv_wrapped._cumulative_rew = state["cumulative_reward"].numpy().copy()
 
 
 __all__ = ["ExpertBatches", "Gail", "GailConfig"]

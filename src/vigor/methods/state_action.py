@@ -6,16 +6,20 @@ never imports: :func:`envs` imports it when a state-action method first needs it
 function-level import of a project module), so ``vigor --help`` and every other method run without it.
 
 Closed-loop evaluation (:func:`evaluate_closed_loop`): at every train and test context, for every policy
-component ``k``, ``samples_per_component`` episodes in one batched environment, each acting with
-component ``k`` throughout (BC-GMM(S): one fixed component per trajectory; BC(S) and GAIL have one). An
-action is the component's mean (``actions: mean``) or a draw from its Gaussian (``sample``, the default, as
-the trajectory methods sample their policies), clipped to the action space as SB3 does. The noise comes
-from the evaluation generator of ``(seed, iteration)``, so evaluation never changes training.
+component ``k``, episodes in one batched environment, each acting with component ``k`` throughout
+(BC-GMM(S): one fixed component per trajectory; BC(S) and GAIL have one), clipped to the action space as
+SB3 does. Both ways the paper's code evaluated run side by side (:func:`evaluate_splits_closed_loop`):
+the component's **mean action** (SB3's ``deterministic=True``; one episode per component, since every
+episode would be the same) and ``samples_per_component`` episodes with actions **sampled** from its
+Gaussian. The method's ``actions`` setting picks the headline (``success_rate`` ...); the other mode is
+reported beside it with a suffix (``success_rate_sampled`` or ``success_rate_mean_action``). The noise
+comes from the evaluation generator of ``(seed, iteration)``, so evaluation never changes training.
 Shapes: ``C`` contexts, ``K`` components, ``S`` samples, ``T`` steps, ``P`` end-effector coordinates.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -33,6 +37,8 @@ from vigor.tasks.two_target import TwoTargetReacher
 
 #: How evaluation picks actions: the component's mean, or a draw from its Gaussian.
 ActionChoice = Literal["sample", "mean"]
+#: The suffix of each evaluation mode when it is not the headline (``success_rate_sampled``, ...).
+MODE_SUFFIX: dict[str, str] = {"sample": "sampled", "mean": "mean_action"}
 
 
 @dataclass
@@ -81,17 +87,21 @@ def evaluate_closed_loop(
     generator: torch.Generator,
     options: dict[str, Any],
     actions: ActionChoice = "sample",
+    observe: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> PolicyEvaluation:
-    """Roll out an SB3 policy component-wise at ``contexts [C, c]`` (module docstring).
+    """Roll out an SB3 policy component-wise at ``contexts [C, c]`` (module docstring): ``num_samples``
+    episodes per component with sampled actions, one with mean actions.
 
     Args:
         policy: an SB3 ``ActorCriticPolicy`` (a :class:`~vigor.envs.MixturePolicy` evaluates per component).
         options: the environment's settings (:func:`env_options`).
+        observe: maps the environment's observations to the policy's input (GAIL's observation
+            normalisation); the identity when ``None``.
     """
     module = envs()
     C = len(contexts)
-    num_components = getattr(policy, "num_components", 1)
-    K, S = num_components, num_samples
+    K = getattr(policy, "num_components", 1)
+    S = num_samples if actions == "sample" else 1
     batch = module.EnvBatch(task, C * K * S, **options)
     component = torch.as_tensor(np.tile(np.repeat(np.arange(K), S), C))
     rows = torch.arange(C * K * S)
@@ -99,7 +109,8 @@ def evaluate_closed_loop(
     infos: list[dict[str, Any]] = []
     with torch.no_grad():
         for _ in range(batch.episodes.num_steps):
-            means, stds = module.component_gaussians(policy, torch.as_tensor(observation))
+            inputs = observation if observe is None else observe(observation)
+            means, stds = module.component_gaussians(policy, torch.as_tensor(inputs))
             action = means[rows, component]
             if actions == "sample":
                 action = action + stds[rows, component] * torch.randn(action.shape, generator=generator)
@@ -123,15 +134,23 @@ def evaluate_splits_closed_loop(
     iteration: int,
     options: dict[str, Any],
     actions: ActionChoice = "sample",
+    observe: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
     """The ``metrics.csv`` columns and the evaluation of the train and test splits (as
-    :func:`vigor.evaluation.evaluate_splits`, in closed loop)."""
+    :func:`vigor.evaluation.evaluate_splits`, in closed loop), in both action modes: ``actions`` is the
+    headline, the other its variant (:data:`MODE_SUFFIX`)."""
     generator = evaluation_generator(seed, iteration)
+    other: ActionChoice = "mean" if actions == "sample" else "sample"
     row: dict[str, float] = {}
     splits = {}
     for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
-        splits[split] = evaluate_closed_loop(task, policy, contexts, num_samples, generator, options, actions)
-        row.update(split_row(split, task, splits[split]))
+        headline, variant = (
+            evaluate_closed_loop(task, policy, contexts, num_samples, generator, options, mode, observe)
+            for mode in (actions, other)
+        )
+        headline.variants[MODE_SUFFIX[other]] = variant
+        splits[split] = headline
+        row.update(split_row(split, task, headline))
     return row, splits
 
 

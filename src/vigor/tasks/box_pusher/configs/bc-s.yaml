@@ -16,7 +16,7 @@ bc:
   batch_size: 64
   entropy_weight: 1.0e-3
   epochs: 3000
-  actions: sample
+  actions: mean
 evaluation:
   samples_per_component: 5  # paper Table 1; every sample is simulated
   every: 1

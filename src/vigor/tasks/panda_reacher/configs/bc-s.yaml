@@ -17,7 +17,7 @@ bc:
   batch_size: 64
   entropy_weight: 1.0e-3
   epochs: 3000
-  actions: sample
+  actions: mean
 evaluation:
   samples_per_component: 100
   every: 1
