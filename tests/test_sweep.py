@@ -240,6 +240,35 @@ def test_an_ablation_bar_shows_every_ranked_component():
     plt.close(fig)
 
 
+def test_method_comparison_shows_both_evaluation_modes_of_the_state_action_methods(tmp_path):
+    """Figures 6 and 11: a state-action method reports its mean-action and its sampled episodes, and both
+    get a bar (the sampled one hatched) and a CSV row; a trajectory method has one."""
+    from vigor.experiments.figures import Figure, draw_method_comparison
+
+    path = tmp_path / "spec.yaml"
+    grid = {"tasks": ["planar-reacher"], "methods": ["vigor", "gail", "bcgmm-s"], "seeds": [0, 1]}
+    path.write_text(yaml.safe_dump({"name": "modes", "out": str(tmp_path / "out"), "grids": [grid]}))
+    spec = load_spec(path, resolve=False)
+    value = {"vigor": (0.9, None), "gail": (0.6, ("sampled", 0.2)), "bcgmm-s": (0.3, ("mean_action", 0.5))}
+    done = {}
+    for run in spec.runs:
+        headline, other = value[run.method]
+        test = {"success_rate": headline + 0.01 * run.seed}
+        if other:
+            test[f"success_rate_{other[0]}"] = other[1] + 0.01 * run.seed
+        done[run.id] = {"test": test}
+    figure = Figure(tmp_path / "modes.png", tmp_path / "modes.csv", [])
+    draw_method_comparison(spec, done, figure)
+    with figure.csv.open() as handle:
+        rows = {(row["method"], row["metric"]): float(row["mean"]) for row in csv.DictReader(handle)}
+    assert rows == pytest.approx({
+        ("vigor", "success_rate"): 0.905, ("gail", "success_rate"): 0.605,
+        ("gail", "success_rate_sampled"): 0.205, ("bcgmm-s", "success_rate"): 0.305,
+        ("bcgmm-s", "success_rate_mean_action"): 0.505,
+    })  # fmt: skip
+    assert figure.png.stat().st_size > 10_000
+
+
 def test_a_run_of_another_config_is_never_overwritten(tmp_path):
     path = write_spec(tmp_path, vigor_iterations=2)
     spec = load_spec(path)

@@ -132,30 +132,59 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
     fig, axes = plt.subplots(1, len(panels), figsize=(max(7.0, 5.2 * len(panels)), 4.8), squeeze=False)
     rows = []
     for ax, (task, metric, split) in zip(axes[0], panels, strict=True):
-        methods = [method for t, method in groups if t == task]
-        for x, method in enumerate(methods):
+        labels: list[str] = []
+        for method in (method for t, method in groups if t == task):
             runs = groups[(task, method)]
-            values = [done[run.id][split][metric] for run in runs if run.id in done]
-            absent = [run.id for run in runs if run.id not in done]
-            mean = statistics.mean(values) if values else float("nan")
-            spread = statistics.stdev(values) if len(values) > 1 else 0.0
-            colour = METHOD_COLOURS.get(method, ABLATION_GREY)
-            ax.bar(x, mean if values else 0.0, yerr=spread, color=colour, alpha=0.85, capsize=3)
-            ax.scatter(np.full(len(values), x), values, s=10, color="black", zorder=3)
-            if absent:
-                ax.text(
-                    x, 0.02, f"{len(absent)} missing", rotation=90, fontsize=7, ha="center", color="#b00000"
-                )
-            rows.append({"task": task, "method": method, "split": split, "metric": metric,
-                         "runs_done": len(values), "runs_missing": len(absent), "mean": mean, "std": spread,
-                         "values": " ".join(f"{v:.4f}" for v in values)})  # fmt: skip
-        ax.set_xticks(range(len(methods)), [LABELS.get(m, m) for m in methods], rotation=35, ha="right")
+            for key, mode in _modes(done, runs, split, metric):
+                labels.append(LABELS.get(method, method) + (f"\n{mode}" if mode else ""))
+                values = [
+                    done[run.id][split][key] for run in runs if key in done.get(run.id, {}).get(split, {})
+                ]
+                row = _method_bar(ax, len(labels) - 1, values, runs, done, method, mode == "sampled")
+                rows.append({"task": task, "method": method, "split": split, "metric": key, **row})
+        ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=8)
         ax.set_title(f"{task}: {split} {metric.replace('_', ' ')}")
         if metric == "success_rate":
             ax.set_ylim(0, 1.05)
         ax.grid(axis="y", alpha=0.3)
-    _finish(fig, figure, f"{spec.name}: mean over seeds (bars), standard deviation, seeds (dots)")
+    title = f"{spec.name}: mean over seeds (bars), standard deviation, seeds (dots)"
+    if any(str(row["metric"]).endswith(tuple(_MODE_PAIRS)) for row in rows):
+        title += "\nstate-action methods: mean-action and sampled-action (hatched) episodes side by side"
+    _finish(fig, figure, title)
     _write_csv(figure, rows)
+
+
+def _method_bar(
+    ax, x: int, values: list[float], runs: list[SweepRun], done: dict, method: str, hatched: bool
+) -> dict:  # noqa: ANN001 - an Axes
+    """One bar of Figures 6 and 11 at ``x``: the mean of ``values`` over seeds, their standard deviation,
+    every seed as a dot, and how many of ``runs`` are missing; returns the CSV row's numbers."""
+    absent = [run.id for run in runs if run.id not in done]
+    mean = statistics.mean(values) if values else float("nan")
+    spread = statistics.stdev(values) if len(values) > 1 else 0.0
+    colour = METHOD_COLOURS.get(method, ABLATION_GREY)
+    hatch = "//" if hatched else None
+    ax.bar(x, mean if values else 0.0, yerr=spread, color=colour, alpha=0.85, capsize=3, hatch=hatch)
+    ax.scatter(np.full(len(values), x), values, s=10, color="black", zorder=3)
+    if absent:
+        ax.text(x, 0.02, f"{len(absent)} missing", rotation=90, fontsize=7, ha="center", color="#b00000")
+    return {"runs_done": len(values), "runs_missing": len(absent), "mean": mean, "std": spread,
+            "values": " ".join(f"{v:.4f}" for v in values)}  # fmt: skip
+
+
+#: The evaluation modes a state-action method reports (``vigor.methods.state_action``): the suffix of the
+#: mode beside the headline, and what each of the two is.
+_MODE_PAIRS = {"sampled": ("mean action", "sampled"), "mean_action": ("sampled", "mean action")}
+
+
+def _modes(done: dict[str, dict], runs: list[SweepRun], split: str, metric: str) -> list[tuple[str, str]]:
+    """``(summary key, mode label)`` of each bar of a method: one (no label) for a method with one
+    evaluation mode; the headline and the other mode for the state-action methods, which report both."""
+    entries = [done[run.id][split] for run in runs if run.id in done]
+    for suffix, (headline, other) in _MODE_PAIRS.items():
+        if any(f"{metric}_{suffix}" in entry for entry in entries):
+            return [(metric, headline), (f"{metric}_{suffix}", other)]
+    return [(metric, "")]
 
 
 def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> None:
