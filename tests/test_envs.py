@@ -265,3 +265,72 @@ def test_core_of_vigor_never_imports_gymnasium():
         "assert not {'gymnasium', 'stable_baselines3', 'imitation'} & set(sys.modules), 'imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+TASK_OF = {
+    "vigor/PlanarReacher-v0": "planar-reacher",
+    "vigor/PandaReacher-v0": "panda-reacher",
+    "vigor/BoxPusher-v0": "box-pusher",
+}
+ENV_IDS = list(TASK_OF)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "bad", [np.nan, np.inf, -np.inf, "object", "text"], ids=["nan", "inf", "-inf", "object", "text"]
+)
+def test_step_refuses_non_finite_and_non_numeric_actions(env_id, bad):
+    env = gymnasium.make(env_id)
+    env.reset(seed=0)
+    size = env.action_space.shape[0]
+    if bad == "object":
+        action = np.array([object()] * size, dtype=object)
+    elif bad == "text":
+        action = np.array(["0.1"] * size)
+    else:
+        action = np.full(size, bad)
+    with pytest.raises(ValueError, match="real numbers|NaN or infinite"):
+        env.step(action)
+    vec = VigorVecEnv(TASK_OF[env_id], 2, seed=0)
+    vec.reset()
+    actions = np.zeros((2, size))
+    actions[1, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        vec.step(actions)  # one bad episode of the batch is enough
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reset_refuses_contexts_outside_the_tasks_bounds(env_id):
+    env = gymnasium.make(env_id)
+    context = env.reset(seed=0)[1]["context"]
+    for value in (1e300, np.nan):
+        far = context.copy()
+        far[0] = value
+        with pytest.raises(ValueError, match="outside|NaN"):
+            env.reset(options={"context": far})
+
+
+@pytest.mark.parametrize(("env_id", "examples"), [(ENV_IDS[0], 25), (ENV_IDS[1], 15), (ENV_IDS[2], 6)])
+def test_observations_stay_finite_for_any_finite_actions(env_id, examples):
+    """Random and adversarial finite actions (huge, tiny, signed zeros, extremes of float64): every
+    observation and reward is finite (actions are clipped to the action space, as SB3 clips)."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    env = gymnasium.make(env_id, dtype=np.float64)
+    size = env.action_space.shape[0]
+    steps = env.unwrapped.task.num_steps
+    finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+    episode = st.lists(st.lists(finite, min_size=size, max_size=size), min_size=steps, max_size=steps)
+
+    @settings(max_examples=examples, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(actions=episode, seed=st.integers(0, 2**16))
+    def check(actions, seed):
+        observation, _ = env.reset(seed=seed)
+        assert np.isfinite(observation).all()
+        for action in actions:
+            observation, reward, terminated, truncated, info = env.step(np.array(action))
+            assert np.isfinite(observation).all() and np.isfinite(reward)
+        assert terminated and all(np.isfinite(v) for v in info["metrics"].values())
+
+    check()

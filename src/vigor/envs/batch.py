@@ -132,7 +132,7 @@ class EnvBatch:
             ended (all together); ``infos`` one dict per episode, empty before the end and
             :meth:`episode_info` at the end.
         """
-        actions = np.asarray(actions, dtype=np.float64) * self.action_scale
+        actions = self.checked_actions(actions) * self.action_scale
         observations = self.frames.push(self.episodes.step(actions)).astype(self.dtype)
         done = self.episodes.done
         outcome = self.episodes.outcome() if done else None
@@ -140,6 +140,18 @@ class EnvBatch:
         if outcome is None:
             return observations, rewards, False, [{} for _ in range(self.num_envs)]
         return observations, rewards, True, [self.episode_info(outcome, i) for i in range(self.num_envs)]
+
+    def checked_actions(self, actions: Any) -> np.ndarray:
+        """``actions`` as float64 in action units, clipped to the action space's bound (as SB3 clips its
+        policies' actions; so any finite action gives finite observations). ``ValueError`` for actions
+        that are not real numbers or not finite (one check over the whole batch)."""
+        array = np.asarray(actions)
+        if array.dtype.kind not in "iuf":
+            raise ValueError(f"actions must be real numbers, got dtype {array.dtype}")
+        array = array.astype(np.float64)
+        if not np.isfinite(array).all():
+            raise ValueError("actions contain NaN or infinite values")
+        return np.clip(array, -self.action_bound, self.action_bound)
 
     def episode_info(self, outcome: dict[str, np.ndarray], index: int) -> dict[str, Any]:
         """The info of finished episode ``index``: ``metrics`` (the task's metrics, floats), ``is_success``

@@ -76,6 +76,9 @@ class Task(ABC):
     higher_is_better: frozenset[str] = frozenset({"success_rate"})
     #: Metrics shown in the summary table and the learning curves, besides the success rate.
     headline_metrics: tuple[str, ...] = ()
+    #: The largest absolute value of each context coordinate (one bound, or one per coordinate) that the
+    #: task accepts: far beyond its sampler's range, a guard against nonsense (1e300) rather than a prior.
+    context_limit: float | tuple[float, ...] = float("inf")
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:
@@ -136,11 +139,20 @@ class Task(ABC):
         return moved
 
     def validate_contexts(self, contexts: np.ndarray) -> None:
-        """Raise ``ValueError`` when contexts are not ``[n, c]`` finite values."""
+        """Raise ``ValueError`` when contexts are not ``[n, c]`` finite values within
+        :attr:`context_limit`."""
         if contexts.ndim != 2 or contexts.shape[1] != self.context_dim:
             raise ValueError(f"contexts must have shape [n, {self.context_dim}], got {list(contexts.shape)}")
         if not np.isfinite(contexts).all():
             raise ValueError("contexts contain NaN or infinite values")
+        limit = np.broadcast_to(np.asarray(self.context_limit, dtype=np.float64), (self.context_dim,))
+        outside = np.abs(contexts) > limit
+        if outside.any():
+            row, column = np.argwhere(outside)[0]
+            raise ValueError(
+                f"context {row} coordinate {column} = {contexts[row, column]:.6g} lies outside "
+                f"{self.name}'s bound +-{limit[column]:g}"
+            )
 
 
 # ------------------------------------------------------------------------------------------ the spec

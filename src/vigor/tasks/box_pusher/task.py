@@ -57,6 +57,7 @@ of the final pose are reported alongside; all but ``success_rate`` are lower-is-
 
 from __future__ import annotations
 
+import math
 import os
 from importlib import resources
 from pathlib import Path
@@ -162,6 +163,8 @@ class BoxPusher(Task):
     #: left, 3 cm right of it) end up 1.4-3.7 cm apart after their searches, so 3 cm or the suggested
     #: 5 cm would call most of them one solution.
     versatility_threshold = 0.015
+    #: m forward and sideways of the start box (the sampler: 0.22 and 0.05) and any rotation (rad)
+    context_limit = (1.0, 1.0, math.pi)
     headline_metrics = ("distance_to_target",)
 
     def __init__(self, descriptor: str = "geometric", mode: str = "stage") -> None:

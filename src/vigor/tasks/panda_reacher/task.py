@@ -67,6 +67,7 @@ class PandaReacher(TwoTargetReacher):
     #: the target radius, as the planar threshold (1.0 for targets of radius 0.5).
     versatility_threshold = 2 * TARGET_RADIUS
     target_radius = TARGET_RADIUS
+    context_limit = 2.0  # m: more than twice the arm's reach; the sampler's targets lie within 0.7
 
     def __init__(self, descriptor: str = "geometric") -> None:
         super().__init__(panda_promp(), descriptor)

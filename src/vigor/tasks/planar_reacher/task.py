@@ -73,6 +73,7 @@ class PlanarReacher(TwoTargetReacher):
     descriptor_variants = ("geometric", "angles", "linkwise")
     versatility_threshold = 1.0
     target_radius = TARGET_RADIUS
+    context_limit = 10.0  # twice the arm's reach (5 links of length 1); the sampler's targets lie within 4
 
     def __init__(self, descriptor: str = "geometric") -> None:
         super().__init__(planar_promp(), descriptor)
