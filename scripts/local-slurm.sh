@@ -3,7 +3,7 @@
 # --launcher slurm` on one machine: Debian's slurm-wlm with munge, controller and node daemon here.
 #
 #   sudo scripts/local-slurm.sh start    # install (apt) if needed, configure, start; waits until the node is up
-#   sudo scripts/local-slurm.sh stop     # stop the daemons
+#   sudo scripts/local-slurm.sh stop     # stop the daemons this script started (their PIDs, not their names)
 #   scripts/local-slurm.sh status        # sinfo
 #
 # Needs root (apt-get, /etc/slurm, the daemons). No accounting database: job states come from squeue and
@@ -11,8 +11,11 @@
 set -euo pipefail
 
 command=${1:-start}
-state=/var/spool/slurm-local
+state=${LOCAL_SLURM_STATE:-/var/spool/slurm-local}  # (overridable for tests)
 conf=/etc/slurm/slurm.conf
+# The PIDs of the daemons this script started: `stop` ends those and nothing else, so on a machine that
+# is a node of a real cluster (or runs its own munged) it never stops the cluster's daemons.
+pids=$state/pids
 
 install() {
     if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
@@ -28,7 +31,7 @@ configure() {
     node=$(hostname -s)
     cpus=$(nproc)
     memory=$(( $(awk '/MemTotal/ {print $2}' /proc/meminfo) / 1024 - 1024 ))
-    mkdir -p /etc/slurm "$state/ctld" "$state/d" /var/log/slurm /run/munge /var/lib/munge /var/log/munge
+    mkdir -p /etc/slurm "$state/ctld" "$state/d" "$pids" /var/log/slurm /run/munge /var/lib/munge /var/log/munge
     cat > "$conf" <<CONF
 ClusterName=vigor-local
 SlurmctldHost=$node(127.0.0.1)
@@ -37,8 +40,8 @@ SlurmdUser=root
 AuthType=auth/munge
 StateSaveLocation=$state/ctld
 SlurmdSpoolDir=$state/d
-SlurmctldPidFile=/run/slurmctld.pid
-SlurmdPidFile=/run/slurmd.pid
+SlurmctldPidFile=$pids/slurmctld.pid
+SlurmdPidFile=$pids/slurmd.pid
 SlurmctldLogFile=/var/log/slurm/slurmctld.log
 SlurmdLogFile=/var/log/slurm/slurmd.log
 ProctrackType=proctrack/linuxproc
@@ -67,12 +70,26 @@ CONF
     chmod 400 /etc/munge/munge.key
 }
 
+# ours NAME: whether the PID recorded for daemon NAME is alive and is that daemon
+ours() {
+    local pid
+    pid=$(cat "$pids/$1.pid" 2>/dev/null) || return 1
+    [ -n "$pid" ] && [ "$(cat "/proc/$pid/comm" 2>/dev/null)" = "$1" ]
+}
+
 start() {
+    if ! ours slurmctld && command -v scontrol >/dev/null && timeout 5 scontrol ping 2>/dev/null | grep -q UP; then
+        echo "local-slurm: a Slurm controller already answers here (scontrol ping); not starting another" >&2
+        exit 1
+    fi
     install
     configure
-    pgrep -x munged >/dev/null || runuser -u munge -- munged 2>/dev/null || munged --force
-    pgrep -x slurmctld >/dev/null || slurmctld
-    pgrep -x slurmd >/dev/null || slurmd
+    if ! pgrep -x munged >/dev/null; then  # another munged (the machine's own) is used as it is
+        runuser -u munge -- munged 2>/dev/null || munged --force
+        pgrep -nx munged > "$pids/munged.pid"
+    fi
+    ours slurmctld || slurmctld  # each writes its PID to $pids (slurm.conf)
+    ours slurmd || slurmd
     for _ in $(seq 60); do
         if sinfo -h -o %T 2>/dev/null | grep -qE '^(idle|mixed|allocated)'; then
             sinfo
@@ -85,9 +102,15 @@ start() {
 }
 
 stop() {
-    pkill -x slurmd || true
-    pkill -x slurmctld || true
-    pkill -x munged || true
+    local name pid
+    for name in slurmd slurmctld munged; do
+        if ours "$name"; then
+            pid=$(cat "$pids/$name.pid")
+            kill "$pid" 2>/dev/null || true
+            for _ in $(seq 30); do kill -0 "$pid" 2>/dev/null || break; sleep 0.2; done
+        fi
+        rm -f "$pids/$name.pid"
+    done
 }
 
 case "$command" in
