@@ -13,8 +13,9 @@ action scale are learnable, and a GAIL that does not is the algorithm's failure 
 demonstrations, not the environment's.
 
 The initial std (``--log-std-init``, in normalised action units) defaults to the experts' per-step
-scale: the log of the RMS of the demonstrations' normalised actions (planar: about 0.11 rad of a 1 rad
-bound). SB3's default is 0 (std 1, about 9x the experts' increments on the planar task).
+scale: the log of the mean absolute normalised action of the demonstrations, per joint and step
+(planar: 0.064 of the 1 rad bound, log -2.75; their RMS is 0.11, their median 0.028). SB3's default is
+0 (std 1, about 16x the experts' typical increment on the planar task).
 """
 
 from __future__ import annotations
@@ -53,8 +54,8 @@ def main() -> None:
     options = env_options(config.env, task)
     module = envs()
     transitions = module.experiment_transitions(task, data, **options)
-    rms = float(np.sqrt(np.mean(np.square(transitions.acts))))
-    log_std = math.log(rms) if args.log_std_init is None else args.log_std_init
+    typical = float(np.mean(np.abs(transitions.acts)))
+    log_std = math.log(typical) if args.log_std_init is None else args.log_std_init
     gail = config.gail
     venv = module.VigorVecEnv(task, gail.num_envs, seed=args.seed, contexts=data.train_contexts, **options)
     ppo = PPO(
@@ -65,7 +66,7 @@ def main() -> None:
                        "log_std_init": log_std},
     )  # fmt: skip
     print(
-        f"{args.task}: PPO on the environment's own reward, experts' RMS action {rms:.3f} "
+        f"{args.task}: PPO on the environment's own reward, experts' mean |action| {typical:.3f} "
         f"(normalised), log_std_init {log_std:.2f} (std {math.exp(log_std):.3f}), seed {args.seed}"
     )
     print("steps     train_mean  test_mean  train_sampled  test_sampled  wall_s")
