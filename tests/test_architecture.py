@@ -11,10 +11,30 @@ from pathlib import Path
 SOURCE = Path(__file__).resolve().parents[1] / "src" / "vigor"
 MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
-#: Function-level imports of project modules that are allowed, each deferring a heavy optional dependency:
+#: Function-level imports of project modules that are allowed, each deferring heavy dependencies:
 #: vigor.envs needs the `baselines` extra (gymnasium, Stable-Baselines3, imitation), which the state-action
-#: methods use and nothing else of the core may import.
-DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset({("vigor.methods.state_action", "vigor.envs")})
+#: methods use and nothing else of the core may import; a sweep spec and the runs' states resolve configs
+#: through vigor.runner (the methods and tasks: torch, matplotlib, MuJoCo) only when a run's config is
+#: needed, so `vigor sweep status` reads a spec and the run directories without them; the registry
+#: vigor.methods.METHODS imports a method's module when the method is first looked up (EM+D-REX's imports
+#: scikit-learn, which no other method needs), and vigor.tasks.TASKS a task's package (the Box Pusher's
+#: imports MuJoCo and scipy). Issue 22.
+DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset(
+    {
+        ("vigor.methods.state_action", "vigor.envs"),
+        ("vigor.experiments.spec", "vigor.runner"),
+        ("vigor.experiments.sweep", "vigor.runner"),
+        *(
+            ("vigor.methods", f"vigor.methods.{m}")
+            for m in ("vigor", "drex", "bc_trajectory", "bc_state", "gail")
+        ),
+        *(("vigor.tasks", f"vigor.tasks.{t}") for t in ("planar_reacher", "panda_reacher", "box_pusher")),
+    }
+)
+#: Modules whose functions may import any project module: each command of the CLI imports what it runs, so
+#: that `vigor --help` and the commands that only read (`vigor sweep status`) start without torch and the
+#: rest (tests/test_cli_startup.py). Nothing imports the CLI, so its deferred imports can hide no cycle.
+DEFERRING_MODULES: frozenset[str] = frozenset({"vigor.cli"})
 
 
 def _module_name(path: Path) -> str:
@@ -72,7 +92,7 @@ def test_no_import_cycle_and_no_function_level_project_imports():
             target = _resolve(name, modules)
             if target != source:
                 graph[source].add(target)
-            if in_function and (source, target) not in DEFERRED_IMPORTS:
+            if in_function and (source, target) not in DEFERRED_IMPORTS and source not in DEFERRING_MODULES:
                 local.append(f"{file.relative_to(SOURCE)}:{node.lineno} imports {name}")
     assert not local, "function-level imports of project modules:\n" + "\n".join(local)
 

@@ -2,7 +2,7 @@
 
 Layers, top to bottom (imports point downwards only; ``lint-imports`` checks it): ``cli`` -> ``runner``
 -> ``methods`` -> ``evaluation`` -> ``demos`` / ``runs`` -> ``tasks`` -> ``policy`` / ``discriminator`` /
-``plots`` / ``promp`` -> ``config`` / ``optim`` -> ``runtime`` / ``errors``.
+``plots`` / ``promp`` -> ``config`` / ``optim`` -> ``runtime`` / ``errors`` / ``names``.
 """
 
 __version__ = "0.1.0"

@@ -17,34 +17,27 @@ import functools  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Annotated  # noqa: E402
+from typing import TYPE_CHECKING, Annotated  # noqa: E402
 
 import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from vigor.config import apply_overrides, settings_table  # noqa: E402
-from vigor.demos import save_dataset  # noqa: E402
-from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset  # noqa: E402
-from vigor.demos.dataset import load_dataset  # noqa: E402
-from vigor.demos.original import import_original  # noqa: E402
+from vigor import names  # noqa: E402
 from vigor.errors import RunInterrupted, UserError  # noqa: E402
-from vigor.evaluation import evaluate_expert  # noqa: E402
-from vigor.experiments import figures, slurm  # noqa: E402
-from vigor.experiments import sweep as sweeps
-from vigor.experiments.spec import load_spec, parse_slurm, select_runs  # noqa: E402
-from vigor.methods import METHODS  # noqa: E402
-from vigor.methods.driver import build_summary, write_plots  # noqa: E402
-from vigor.plots import plot_demonstrations  # noqa: E402
-from vigor.runner import evaluate_run, packaged_config, read_run_config, resolve_config  # noqa: E402
-from vigor.runner import train as train_run  # noqa: E402
-from vigor.runs import RunDirectory  # noqa: E402
-from vigor.runtime import configure_threads, keep_freed_memory  # noqa: E402
-from vigor.tasks import TASKS, get_task, task_spec  # noqa: E402
 
-TASK_NAMES = ", ".join(TASKS)
-METHOD_NAMES = "|".join(METHODS)
+if TYPE_CHECKING:
+    from vigor.config import Config
+    from vigor.experiments.spec import SweepSpec
+    from vigor.runs import RunDirectory
+
+# Each command imports the parts of the library it runs, in its body: the library imports torch,
+# scikit-learn, matplotlib and MuJoCo at the top of its modules, which `vigor --help`, `vigor sweep status`
+# and the like never need (tests/test_cli_startup.py). The help names the tasks and methods without
+# importing them (vigor.names), and the installed packages' tasks without looking them up (importlib.metadata
+# would add about 0.05 s, BENCHMARKS.md); an unknown task's error lists them.
+TASK_NAMES = ", ".join(names.BUILTIN_TASKS) + " or an installed task"
+METHOD_NAMES = "|".join(names.METHODS)
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
@@ -71,6 +64,10 @@ def user_errors(command):
 
 
 def _threads() -> None:
+    """One torch thread (OMP_NUM_THREADS) and a malloc that keeps freed memory, for the commands that
+    compute."""
+    from vigor.runtime import configure_threads, keep_freed_memory
+
     configure_threads()
     keep_freed_memory()
 
@@ -97,6 +94,11 @@ def train(
     resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
 ) -> None:
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
+    from vigor.config import apply_overrides
+    from vigor.runner import packaged_config, read_run_config, resolve_config
+    from vigor.runs import RunDirectory
+    from vigor.tasks import task_spec
+
     _threads()
     if resume is not None:
         run = RunDirectory(resume)
@@ -123,6 +125,16 @@ def train(
         run = RunDirectory(out)
         if (run.path / "metrics.csv").exists() or (run.path / "checkpoints").exists():
             raise UserError(f"{out}: already holds a run; continue it with --resume or choose another --out")
+    _train_with_progress(resolved, run, resume is not None)
+
+
+def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool) -> None:
+    """Train with a progress bar on stderr, then print the summary table."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from vigor.methods import METHODS
+    from vigor.runner import train as train_run
+
     unit = METHODS[resolved.method].progress_unit
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -146,7 +158,7 @@ def train(
         bar.update(jobs[0], completed=completed, total=total, **fields)
 
     try:
-        summary = train_run(resolved, run, resume=resume is not None, progress=progress)
+        summary = train_run(resolved, run, resume=resume, progress=progress)
     finally:
         bar.stop()
     _print_summary(summary)
@@ -154,6 +166,8 @@ def train(
 
 
 def _print_summary(summary: dict) -> None:
+    from vigor.tasks import get_task
+
     table = Table(title=f"{summary['method']} on {summary['task']} (seed {summary['seed']})")
     table.add_column("split")
     headline = ("success_rate", *get_task(summary["task"]).headline_metrics, "distinct_solutions")
@@ -174,6 +188,10 @@ def settings(
     method: Annotated[str, typer.Option(help=f"Learning method: {METHOD_NAMES}.")] = "vigor",
 ) -> None:
     """List every setting of METHOD on TASK: its type, the values it accepts, and the resolved value."""
+    from vigor.config import settings_table
+    from vigor.runner import resolve_config
+    from vigor.tasks import get_task
+
     table = Table(title=f"settings of {method} on {task} (--set key=value)")
     for column in ("key", "type", "valid values", "value"):
         table.add_column(column)
@@ -192,6 +210,10 @@ def evaluate(
     samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
 ) -> None:
     """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
+    from vigor.methods.driver import build_summary
+    from vigor.runner import evaluate_run
+    from vigor.runs import RunDirectory
+
     _threads()
     config, task, data, splits = evaluate_run(RunDirectory(run_dir), samples)
     _print_summary(build_summary(config, task, data, splits))
@@ -201,6 +223,10 @@ def evaluate(
 @user_errors
 def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Redraw the plots of a run from its last checkpoint into RUN_DIR/plots."""
+    from vigor.methods.driver import write_plots
+    from vigor.runner import evaluate_run
+    from vigor.runs import RunDirectory
+
     _threads()
     run = RunDirectory(run_dir)
     config, task, data, splits = evaluate_run(run)
@@ -221,6 +247,10 @@ def demos_generate(
     seed: Annotated[int | None, typer.Option(help="Seed (default: the built-in dataset's).")] = None,
 ) -> None:
     """Generate synthetic expert demonstrations for TASK (the built-in dataset with the defaults)."""
+    from vigor.demos import save_dataset
+    from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset
+    from vigor.tasks import get_task, task_spec
+
     _threads()
     task_ = get_task(task)
     layout = task_spec(task).builtin.layout
@@ -245,6 +275,10 @@ def demos_import_original(
     ] = "promp",
 ) -> None:
     """Import the original VIGOR data layout (promp_fits/, raw_demonstrations/) into a dataset file."""
+    from vigor.demos import save_dataset
+    from vigor.demos.original import import_original
+    from vigor.tasks import get_task
+
     dataset = import_original(directory, get_task(task), source)
     save_dataset(dataset, out)
     C, N = dataset.trajectories.shape[:2]
@@ -260,6 +294,11 @@ def demos_show(
     ] = None,
 ) -> None:
     """Summarise a dataset (shapes, expert metrics, versatility) and plot its demonstrations."""
+    from vigor.demos.dataset import load_dataset
+    from vigor.evaluation import evaluate_expert
+    from vigor.plots import plot_demonstrations
+    from vigor.tasks import get_task, task_spec
+
     _threads()
     dataset = load_dataset(file)
     task = get_task(dataset.task)
@@ -313,10 +352,15 @@ def sweep(
 
     `vigor sweep status SPEC` prints every run's state: done, running, resumable, failed, stale, pending.
     """
+    from vigor.experiments import sweep as sweeps
+    from vigor.experiments.spec import load_spec, select_runs
+
     if spec == "status":
         if status_of is None:
             raise UserError("vigor sweep status: name the SPEC")
-        _sweep_status(select_runs(load_spec(status_of, out), only))
+        # the states need only the runs' files: a run's config resolves when its state needs it (done or
+        # stale), so a fresh sweep's table never imports a method
+        _sweep_status(select_runs(load_spec(status_of, out, resolve=False), only))
         return
     if status_of is not None:
         raise UserError(
@@ -334,6 +378,9 @@ def sweep(
             console.print(f"  {run.id}  ({sweeps.run_state(loaded.out, run)})")
         return
     if launcher == "slurm":
+        from vigor.experiments import slurm
+        from vigor.experiments.spec import parse_slurm
+
         given = {
             "partition": partition,
             "time_min": time_min,
@@ -367,13 +414,18 @@ def reproduce(
     ] = None,
 ) -> None:
     """Draw one of the paper's figures from a sweep's runs (PNG, and its numbers as CSV)."""
+    from vigor.experiments import figures
+
     drawn = figures.reproduce(figure, sweep_dir, out)
     console.print(f"figure: {drawn.png}\nnumbers: {drawn.csv}")
     if drawn.missing:
         console.print(f"note: {len(drawn.missing)} runs are not done: {', '.join(drawn.missing)}")
 
 
-def _sweep_status(spec) -> None:  # noqa: ANN001 - a SweepSpec
+def _sweep_status(spec: SweepSpec) -> None:
+    from vigor.experiments import sweep as sweeps
+    from vigor.runs import RunDirectory
+
     states = sweeps.states(spec)
     counts = {state: sum(value == state for value in states.values()) for state in sweeps.STATES}
     table = Table(title=f"{spec.name}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n))

@@ -14,6 +14,9 @@ What a run directory survives (docs/decisions.md has the whole list):
 * **damaged files**: tables, checkpoints and configs are checked when read, and a problem is one line
   naming the file. Checkpoints load with ``torch.load(weights_only=True)``: tensors, numbers, strings and
   plain containers only, so a crafted checkpoint cannot run code.
+
+torch is imported by the checkpoints' two methods alone: reading a run's config, tables and summary
+(``vigor sweep status``) does not need it.
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import torch
 import yaml
 
 from vigor import __version__
@@ -167,6 +169,8 @@ class RunDirectory:
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """Write ``state`` atomically; on failure the previous checkpoint stays as it was."""
+        import torch  # only the checkpoints need it (module docstring)
+
         buffer = io.BytesIO()
         torch.save(state, buffer)
         self.checkpoints.mkdir(parents=True, exist_ok=True)
@@ -174,6 +178,8 @@ class RunDirectory:
 
     def load_checkpoint(self) -> dict[str, Any] | None:
         """The last checkpoint (None when there is none); only tensors and plain values are loaded."""
+        import torch  # only the checkpoints need it (module docstring)
+
         file = self.checkpoints / CHECKPOINT
         if not file.exists():
             return None

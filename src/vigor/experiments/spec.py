@@ -18,7 +18,10 @@ A spec file::
 
 A run's directory is ``OUT/<task>/<method>/<variant>/seed<seed>``: its coordinates, so the same spec always
 names the same directories. Every run's config resolves (:func:`vigor.runner.resolve_config`) when the spec
-loads, so a bad key or value fails before anything starts, naming the spec file.
+loads, so a bad key or value fails before anything starts, naming the spec file. A spec that is only read
+(``load_spec(..., resolve=False)``: ``vigor sweep status``) checks its structure and names alone, and a
+run's config resolves when it is first asked for: resolving imports the methods and tasks (torch and
+more), which the runs' states mostly do not need.
 """
 
 from __future__ import annotations
@@ -30,13 +33,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
+from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from vigor.config import Config, parse_set, read_yaml
+from vigor import names
+from vigor.config import parse_set, read_yaml
 from vigor.errors import UserError
-from vigor.runner import resolve_config
-from vigor.tasks import task_spec
+
+if TYPE_CHECKING:
+    from vigor.config import Config
 
 #: The Slurm settings a spec or the command line may give (submitit's ``slurm_*`` parameters).
 SLURM_KEYS = {
@@ -75,6 +81,8 @@ class SweepRun:
 
     def config(self) -> Config:
         """The run's resolved config (the packaged config of its method, then its overrides)."""
+        from vigor.runner import resolve_config  # the methods and tasks: only when a config is needed
+
         demos = {"demos": self.demos} if self.demos != "builtin" else None
         return resolve_config(
             self.task, self.method, overrides=list(self.overrides), seed=self.seed, data=demos
@@ -131,8 +139,11 @@ def spec_file(name_or_path: str | Path) -> Path:
     raise UserError(f"{name_or_path}: no such spec file, nor a shipped spec ({', '.join(sorted(shipped))})")
 
 
-def load_spec(name_or_path: str | Path, out: Path | str | None = None) -> SweepSpec:
-    """The spec of a file or shipped name (module docstring); ``out`` replaces its output root."""
+def load_spec(name_or_path: str | Path, out: Path | str | None = None, resolve: bool = True) -> SweepSpec:
+    """The spec of a file or shipped name (module docstring); ``out`` replaces its output root. With
+    ``resolve`` every run's config resolves now (a bad value is an error naming the file); without, the
+    tasks and methods are checked by name only (the built-in and installed ones, :mod:`vigor.names`: a task
+    registered at run time with :func:`vigor.tasks.register_task` is unknown to that check)."""
     file = spec_file(name_or_path)
     values = read_yaml(file)
     where = str(file)
@@ -149,9 +160,9 @@ def load_spec(name_or_path: str | Path, out: Path | str | None = None) -> SweepS
         raise UserError(f"{where}: grids must be a non-empty list of grids")
     runs: dict[Path, SweepRun] = {}
     for number, grid in enumerate(grids):
-        for run in _grid_runs(grid, f"{where}: grids[{number}]", file.parent, root, common):
+        for run in _grid_runs(grid, f"{where}: grids[{number}]", file.parent, root, common, resolve):
             runs.setdefault(run.directory, run)  # a run in two grids runs once
-    for run in runs.values():
+    for run in runs.values() if resolve else ():
         try:
             run.resolved_values  # noqa: B018 - resolves (and checks) every run's config once
         except UserError as error:
@@ -177,7 +188,9 @@ def parse_slurm(values: Any, where: str) -> dict[str, Any]:
     return checked
 
 
-def _grid_runs(grid: Any, where: str, base: Path, root: Path, common: list[str]) -> list[SweepRun]:
+def _grid_runs(
+    grid: Any, where: str, base: Path, root: Path, common: list[str], resolve: bool
+) -> list[SweepRun]:
     if not isinstance(grid, dict):
         raise UserError(f"{where}: must be a mapping with tasks, methods, seeds (demos, variants)")
     unknown = set(grid) - {"tasks", "methods", "seeds", "demos", "variants", "set"}
@@ -186,14 +199,11 @@ def _grid_runs(grid: Any, where: str, base: Path, root: Path, common: list[str])
             f"{where}: unknown key {sorted(unknown)[0]!r} (tasks, methods, seeds, demos, variants, set)"
         )
     common = [*common, *_overrides(grid.get("set", []), f"{where}: set")]
-    try:
-        tasks = [
-            task_spec(_text(t, f"{where}: tasks")).name for t in _list(grid.get("tasks"), f"{where}: tasks")
-        ]
-    except UserError as error:
-        message = str(error) if str(error).startswith(where) else f"{where}: {error}"
-        raise UserError(message) from None
+    tasks = [_text(t, f"{where}: tasks") for t in _list(grid.get("tasks"), f"{where}: tasks")]
     methods = [_text(m, f"{where}: methods") for m in _list(grid.get("methods"), f"{where}: methods")]
+    if not resolve:  # resolving checks them against the registries, which hold the tasks themselves
+        _known(tasks, _task_names(), f"{where}: tasks", "task")
+        _known(methods, names.METHODS, f"{where}: methods", "method")
     seeds = _seeds(grid.get("seeds", [0]), f"{where}: seeds")
     variants = grid.get("variants", {"default": []})
     if not isinstance(variants, dict) or not variants:
@@ -223,6 +233,18 @@ def _demos(demos: Any, task: str, base: Path, where: str) -> str:
         return demos
     path = Path(demos).expanduser()
     return str(path if path.is_absolute() else (base / path).resolve())
+
+
+def _task_names() -> tuple[str, ...]:
+    """The built-in tasks and the installed packages' (their entry points' names), none imported."""
+    installed = (entry.name for entry in entry_points(group=names.TASK_ENTRY_POINTS))
+    return tuple(dict.fromkeys((*names.BUILTIN_TASKS, *installed)))
+
+
+def _known(given: list[str], known: Sequence[str], where: str, kind: str) -> None:
+    for name in given:
+        if name not in known:
+            raise UserError(f"{where}: unknown {kind} {name!r}; choose from {sorted(known)}")
 
 
 def _seeds(value: Any, where: str) -> list[int]:

@@ -13,6 +13,9 @@ One attempt (:func:`execute`) trains from scratch, resumes from the checkpoint, 
 local launcher (:func:`run_local`) starts every attempt as its own ``python -m vigor.experiments.worker``
 process with one torch thread, ``jobs`` at a time, so a killed or crashing run ends only itself; its
 console output goes to ``OUT/.sweep/logs/<id>.log``.
+
+The states come from the files alone, except that telling ``done`` from ``stale`` resolves the run's config:
+only then, and to train, is :mod:`vigor.runner` (the methods and tasks: torch and more) imported.
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ from typing import Any, Literal
 
 from vigor.errors import RunInterrupted, UserError
 from vigor.experiments.spec import SweepRun, SweepSpec
-from vigor.runner import read_run_config, train
 from vigor.runs import LOCK, RunDirectory
 
 State = Literal["done", "stale", "running", "failed", "resumable", "pending"]
@@ -103,6 +105,8 @@ def run_state(root: Path, run: SweepRun) -> State:
 
 def same_config(directory: RunDirectory, run: SweepRun) -> bool:
     """Whether the run directory was started with ``run``'s resolved config."""
+    from vigor.runner import read_run_config  # the methods and tasks, for a started run only
+
     try:
         return read_run_config(directory).to_dict() == run.resolved_values
     except UserError:
@@ -121,6 +125,8 @@ def execute(root: Path, run: SweepRun) -> str:
     Raises ``UserError`` for a stale directory or the run's own bad input;
     ``RunInterrupted`` when a signal stopped it at a safe point (its checkpoint is then on disk).
     """
+    from vigor.runner import read_run_config, train
+
     directory = RunDirectory(run.directory)
     state = run_state(root, run)
     if state == "done":

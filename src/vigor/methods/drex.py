@@ -41,8 +41,6 @@ from typing import Annotated
 
 import numpy as np
 import torch
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 from vigor.config import Config, Range
 from vigor.demos.split import ExperimentData
@@ -114,6 +112,11 @@ def fit_em_mixtures(expert_weights: np.ndarray, num_components: int, seed: int) 
         num_components: wanted components; clamped to ``n`` (EM cannot fit more components than points).
         seed: EM's ``random_state`` (k-means initialisation).
     """
+    # scikit-learn only here: checking a config of EM+D-REX (`vigor sweep --dry-run`, `vigor settings`)
+    # imports this module, and scikit-learn takes longer to import than the rest of such a command
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture
+
     Ct, n, D = expert_weights.shape
     if num_components < 1:
         raise UserError(f"drex.em_components must be positive, got {num_components}")
