@@ -23,7 +23,7 @@ from vigor.cli import app
 from vigor.demos.dataset import load_dataset
 from vigor.errors import UserError
 from vigor.runner import resolve_config, train
-from vigor.runs import RunDirectory
+from vigor.runs import RunDirectory, framed_checkpoint
 
 SMALL = [
     "policy.samples_per_component=400", "evaluation.samples_per_component=10", "data.num_train_contexts=3",
@@ -65,14 +65,67 @@ class _Payload:
         return (os.system, (f"touch {self.marker}",))
 
 
+def test_a_flipped_byte_anywhere_in_a_checkpoint_is_refused(tmp_path, finished_run):
+    """torch keeps no checksum (a flipped byte in a tensor loads silently); the digest header does: 100
+    random offsets, header and payload alike, each refused in one line naming the file."""
+    run = RunDirectory(tmp_path / "run")
+    subprocess.run(["cp", "-r", str(finished_run), str(run.path)], check=True)
+    file = run.path / "checkpoints" / "state.pt"
+    original = file.read_bytes()
+    rng = np.random.default_rng(0)
+    offsets = [0, 30, len(original) - 1, *rng.integers(0, len(original), 97).tolist()]
+    for offset in offsets:
+        damaged = bytearray(original)
+        damaged[offset] ^= 1 << int(rng.integers(8))
+        file.write_bytes(bytes(damaged))
+        with pytest.raises(UserError, match="state.pt: damaged checkpoint"):
+            run.load_checkpoint()
+    file.write_bytes(original)
+    assert run.load_checkpoint()["iteration"] == 2
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        ("nan", "holds NaN or infinite values"),
+        ("iteration=abc", "iteration 'abc' is no non-negative integer"),
+        ("iteration=-5", "iteration -5 is no non-negative integer"),
+    ],
+)
+@pytest.mark.parametrize("command", ["evaluate", "resume", "plot"])
+def test_a_checkpoint_with_a_valid_digest_but_nonsense_values_is_refused(
+    tmp_path, finished_run, change, problem, command
+):  # noqa: E501
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    state = RunDirectory(run).load_checkpoint()
+    if change == "nan":
+        for key, value in state["policies"].items():
+            if torch.is_tensor(value) and value.is_floating_point():
+                state["policies"][key] = torch.full_like(value, float("nan"))
+    else:
+        state["iteration"] = int(change.split("=")[1]) if change.endswith("5") else change.split("=")[1]
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    (run / "checkpoints" / "state.pt").write_bytes(framed_checkpoint(buffer.getvalue()))
+    args = {"evaluate": ["evaluate", str(run)], "resume": ["train", "--resume", str(run)],
+            "plot": ["plot", str(run)]}[command]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert "state.pt: damaged checkpoint" in one_line(result.output) and problem in result.output
+
+
 @pytest.mark.parametrize("command", ["evaluate", "resume"])
 def test_a_crafted_checkpoint_is_refused_and_its_code_never_runs(tmp_path, finished_run, command):
     run = tmp_path / "run"
     subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
     marker = tmp_path / "pwned"
-    state = torch.load(run / "checkpoints" / "state.pt", weights_only=True)
+    state = RunDirectory(run).load_checkpoint()
     state["generator"] = _Payload(marker)
-    torch.save(state, run / "checkpoints" / "state.pt")  # pickles the payload's os.system call
+    buffer = io.BytesIO()
+    torch.save(state, buffer)  # pickles the payload's os.system call; with a valid digest, so that the
+    # weights-only unpickler is what refuses it
+    (run / "checkpoints" / "state.pt").write_bytes(framed_checkpoint(buffer.getvalue()))
     args = ["evaluate", str(run)] if command == "evaluate" else ["train", "--resume", str(run)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2
@@ -289,3 +342,23 @@ def test_a_run_too_large_for_the_machine_is_refused(tmp_path):
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2
     assert "GiB available" in one_line(result.output)
+
+
+@pytest.mark.parametrize(
+    "damage", ["word", "long field", "carriage return"], ids=["word", "long-field", "carriage-return"]
+)
+@pytest.mark.parametrize("command", ["resume", "plot"])
+def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_run, damage, command):
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    table = run / "metrics.csv"
+    lines = table.read_text().splitlines()
+    fields = lines[1].split(",")
+    fields[2] = {"word": "abc", "long field": "1" * 200_000, "carriage return": "1\r2"}[damage]
+    lines[1] = ",".join(fields)
+    table.write_text("\n".join(lines) + "\n")
+    args = ["train", "--resume", str(run), "--iterations", "3"] if command == "resume" else ["plot", str(run)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert "metrics.csv" in one_line(result.output)
+    assert RunDirectory(run).load_checkpoint()["iteration"] == 2  # refused before training an iteration

@@ -170,7 +170,7 @@ def test_gail_normalisation_is_part_of_the_run(tmp_path, normalize):
     for split in ("train", "test"):
         assert split_summary(task, splits[split]) == summary[split]
         assert {"success_rate", "success_rate_sampled", "distinct_solutions_sampled"} <= set(summary[split])
-    state = torch.load(tmp_path / "run" / "checkpoints" / "state.pt", weights_only=True)
+    state = RunDirectory(tmp_path / "run").load_checkpoint()
     assert (state["observation_stats"] is None) == (normalize == "none")
     assert (state["return_stats"] is None) == (normalize != "obs_reward")
     if normalize != "none":

@@ -12,8 +12,11 @@ What a run directory survives (docs/decisions.md has the whole list):
 * **a full disk**: a failed write leaves the previous checkpoint intact and ends the run with one line;
 * **two processes on one directory**: a lock file (``.lock``, ``flock``) lets only one train at a time;
 * **damaged files**: tables, checkpoints and configs are checked when read, and a problem is one line
-  naming the file. Checkpoints load with ``torch.load(weights_only=True)``: tensors, numbers, strings and
-  plain containers only, so a crafted checkpoint cannot run code.
+  naming the file. A checkpoint carries the sha256 digest of its payload in a one-line header of the
+  same file (so the digest and the payload are renamed into place together): a flipped byte anywhere is
+  refused before anything is unpickled. Checkpoints load with ``torch.load(weights_only=True)``:
+  tensors, numbers, strings and plain containers only, so a crafted checkpoint cannot run code; then
+  every floating tensor must be finite and the iteration counter a non-negative integer.
 
 torch is imported by the checkpoints' two methods alone: reading a run's config, tables and summary
 (``vigor sweep status``) does not need it.
@@ -24,10 +27,12 @@ from __future__ import annotations
 import csv
 import errno
 import fcntl
+import hashlib
 import io
 import json
 import os
 import pickle
+import warnings
 import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -43,6 +48,59 @@ from vigor.errors import UserError
 CHECKPOINT = "state.pt"
 LOCK = ".lock"
 _HELD_LOCKS: set[str] = set()  #: run directories whose lock this process holds
+
+
+#: The first bytes of a checkpoint file: the header line is this, the payload's sha256 in hex, a newline.
+CHECKPOINT_MAGIC = b"vigor-checkpoint sha256 "
+
+
+def framed_checkpoint(payload: bytes) -> bytes:
+    """The file content of a checkpoint: the digest header line, then ``payload`` (torch's bytes)."""
+    return CHECKPOINT_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+
+
+def checkpoint_payload(data: bytes) -> bytes:
+    """The payload of a checkpoint file's content; ``ValueError`` when the header is missing or the
+    digest does not match (a damaged, truncated or foreign file)."""
+    header, newline, payload = data.partition(b"\n")
+    if not header.startswith(CHECKPOINT_MAGIC) or not newline:
+        raise ValueError("no vigor digest header")
+    if hashlib.sha256(payload).hexdigest().encode() != header[len(CHECKPOINT_MAGIC) :]:
+        raise ValueError("its sha256 digest does not match its content")
+    return payload
+
+
+def checkpoint_problem(state: dict[str, Any]) -> str | None:
+    """What is semantically wrong with a loaded checkpoint, or None: a floating tensor that is not
+    finite (named by its key path), or an ``iteration`` that is no non-negative integer."""
+    import torch  # only the checkpoints need it (module docstring)
+
+    iteration = state.get("iteration", 0)
+    if isinstance(iteration, bool) or not isinstance(iteration, int) or iteration < 0:
+        return f"iteration {iteration!r} is no non-negative integer"
+    stack: list[tuple[str, Any]] = [("", state)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((f"{path}.{key}" if path else str(key), item) for key, item in value.items())
+        elif isinstance(value, (list, tuple)):
+            stack.extend((f"{path}[{i}]", item) for i, item in enumerate(value))
+        elif (
+            isinstance(value, torch.Tensor) and value.is_floating_point() and not torch.isfinite(value).all()
+        ):
+            return f"{path} holds NaN or infinite values"
+    return None
+
+
+def _is_number(text: str) -> bool:
+    """Whether a table field is a number as ``append_row`` writes them (``nan`` included)."""
+    if len(text) > 64:
+        return False
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 class RunDirectory:
@@ -114,7 +172,10 @@ class RunDirectory:
             raise self.damaged(name, f"cannot read ({error.__class__.__name__})") from None
         if text and not text.endswith("\n"):  # the last write was cut off
             text = text[: text.rfind("\n") + 1]
-        lines = list(csv.reader(io.StringIO(text)))
+        try:
+            lines = list(csv.reader(io.StringIO(text)))
+        except csv.Error as error:  # a stray carriage return, a field beyond the csv module's limit
+            raise self.damaged(name, f"damaged table ({error})") from None
         if not lines:
             return [], []
         header, rows = lines[0], lines[1:]
@@ -124,6 +185,9 @@ class RunDirectory:
         for number, row in enumerate(rows, start=2):
             if len(row) != len(header) or not row[0].lstrip("-").isdigit():
                 raise self.damaged(name, f"line {number} is damaged (expected {len(header)} fields)")
+            for column, value in zip(header[1:], row[1:], strict=True):
+                if value and not _is_number(value):  # every table holds numbers (empty: not evaluated)
+                    raise self.damaged(name, f"line {number}: {column} is no number")
         return header, rows
 
     def append_row(self, name: str, row: dict[str, Any]) -> None:
@@ -168,23 +232,33 @@ class RunDirectory:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, state: dict[str, Any]) -> None:
-        """Write ``state`` atomically; on failure the previous checkpoint stays as it was."""
+        """Write ``state`` atomically, behind the digest header; on failure the previous checkpoint stays
+        as it was."""
         import torch  # only the checkpoints need it (module docstring)
 
         buffer = io.BytesIO()
         torch.save(state, buffer)
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        self._write_atomically(self.checkpoints / CHECKPOINT, buffer.getbuffer())
+        self._write_atomically(self.checkpoints / CHECKPOINT, framed_checkpoint(buffer.getvalue()))
 
     def load_checkpoint(self) -> dict[str, Any] | None:
-        """The last checkpoint (None when there is none); only tensors and plain values are loaded."""
+        """The last checkpoint (None when there is none), its digest verified; only tensors and plain
+        values are loaded, and they are checked (module docstring)."""
         import torch  # only the checkpoints need it (module docstring)
 
         file = self.checkpoints / CHECKPOINT
         if not file.exists():
             return None
         try:
-            state = torch.load(file, weights_only=True, map_location="cpu")
+            payload = checkpoint_payload(file.read_bytes())
+        except ValueError as error:
+            raise UserError(f"{file}: damaged checkpoint ({error})") from None
+        except OSError as error:
+            raise UserError(f"{file}: cannot read ({error.strerror or error})") from None
+        try:
+            with warnings.catch_warnings():  # torch warns about what it refuses: the error says it
+                warnings.simplefilter("ignore")
+                state = torch.load(io.BytesIO(payload), weights_only=True, map_location="cpu")
         except pickle.UnpicklingError as error:
             if "weights_only" in str(error) or "Unsupported global" in str(error):
                 problem = "holds objects other than tensors and plain values; refusing to load it"
@@ -195,6 +269,9 @@ class RunDirectory:
             raise UserError(f"{file}: damaged checkpoint ({error.__class__.__name__})") from None
         if not isinstance(state, dict):
             raise UserError(f"{file}: damaged checkpoint (holds a {type(state).__name__}, not a mapping)")
+        problem = checkpoint_problem(state)
+        if problem:
+            raise UserError(f"{file}: damaged checkpoint ({problem})")
         return state
 
     # ------------------------------------------------------------------ summary
