@@ -7,12 +7,12 @@ import itertools
 
 import pytest
 
+from vigor import names
 from vigor.errors import UserError
 from vigor.runner import resolve_config
-from vigor.tasks import BUILTIN_SPECS
 
 METHODS = ("vigor", "drex", "bc-t", "bcgmm-t")
-PAPER_TASKS = [spec.name for spec in BUILTIN_SPECS]  # a registered task of your own has its own values
+PAPER_TASKS = list(names.PAPER_TASKS)  # the paper's tables; a task added or registered has its own values
 
 
 @pytest.mark.parametrize(("task", "method"), list(itertools.product(PAPER_TASKS, METHODS)))
