@@ -116,3 +116,77 @@ def test_missing_config_file_and_run_dir(tmp_path):
 def test_existing_run_directory_is_not_overwritten(tmp_path):
     (tmp_path / "run" / "checkpoints").mkdir(parents=True)
     assert_one_line_error(vigor("train", "planar-reacher", "--out", "run", cwd=tmp_path), "run", "--resume")
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("small-run")
+    result = vigor(
+        "train", "planar-reacher", "--iterations", "2", "--set", "evaluation.samples_per_component=4",
+        "--out", "run", cwd=root,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    return root / "run"
+
+
+@pytest.mark.parametrize("samples", ["0", "-1", "100000000"])
+def test_evaluate_samples_are_checked_like_the_setting(tmp_path, small_run, samples):
+    assert_one_line_error(
+        vigor("evaluate", str(small_run), "--samples", samples, cwd=tmp_path),
+        "--samples",
+        "evaluation.samples_per_component",
+    )
+
+
+@pytest.mark.parametrize(
+    "option", [["--set", "seed=3"], ["--seed", "3"], ["--demos", "x.npz"], ["--out", "elsewhere"],
+               ["--config", "c.yaml"]],
+    ids=lambda option: option[0],
+)  # fmt: skip
+def test_resume_refuses_what_cannot_change(tmp_path, small_run, option):
+    (tmp_path / "c.yaml").write_text("seed: 3\n")
+    result = vigor("train", "--resume", str(small_run), *option, cwd=tmp_path)
+    assert_one_line_error(result, option[0], "cannot change a run on resume")
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--method", ""], "--method: empty"),
+        (["--demos", ""], "--demos: empty"),
+        (["--out", ""], "--out: empty"),
+        (["--out", "a-file"], "is a file, not a run directory"),
+        (["--out", "a-file/run"], "cannot create the run directory"),
+    ],
+    ids=["method", "demos", "out", "out-file", "out-impossible"],
+)
+def test_empty_and_impossible_train_options(tmp_path, args, fragment):
+    (tmp_path / "a-file").write_text("not a directory")
+    result = vigor("train", "planar-reacher", "--iterations", "1", *args, cwd=tmp_path)
+    assert_one_line_error(result, fragment)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing written
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--seed", "-1"], ["--contexts", "100000000"], ["--demos", "100000000"]],
+    ids=["seed", "contexts", "demos"],
+)
+def test_demos_generate_checks_its_counts_and_seed(tmp_path, args):
+    result = vigor("demos", "generate", "planar-reacher", "--out", "x.npz", *args, cwd=tmp_path)
+    assert_one_line_error(result, args[0])
+    assert not (tmp_path / "x.npz").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("seed: 1\nseed: 2\n", "the key 'seed' appears twice"),
+        ("demos: " + "x" * 500_000 + "\n", "longer than"),
+    ],
+    ids=["duplicate-key", "long-value"],
+)
+def test_config_yaml_refuses_duplicate_keys_and_huge_values(tmp_path, text, fragment):
+    (tmp_path / "c.yaml").write_text(text)
+    result = vigor("train", "planar-reacher", "--config", "c.yaml", cwd=tmp_path)
+    assert_one_line_error(result, "c.yaml", fragment)

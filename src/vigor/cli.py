@@ -38,6 +38,9 @@ if TYPE_CHECKING:
 # would add about 0.05 s, BENCHMARKS.md); an unknown task's error lists them.
 TASK_NAMES = ", ".join(names.BUILTIN_TASKS) + " or an installed task"
 METHOD_NAMES = "|".join(names.METHODS)
+#: ``vigor demos generate``'s largest counts: contexts (the data settings' train + test bounds) and
+#: demonstrations in all (the paper's human data has 120; each costs the expert a trajectory optimisation).
+MAX_GENERATED_CONTEXTS, MAX_GENERATED_DEMOS = 20_000, 100_000
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
@@ -81,7 +84,7 @@ def train(
     method: Annotated[
         str | None, typer.Option(help=f"Learning method: {METHOD_NAMES} (default vigor).")
     ] = None,
-    demos: Annotated[str, typer.Option(help="'builtin' or a dataset .npz file.")] = "builtin",
+    demos: Annotated[str | None, typer.Option(help="'builtin' (default) or a dataset .npz file.")] = None,
     config: Annotated[Path | None, typer.Option(help="YAML file with config overrides.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config key: key=value.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
@@ -100,7 +103,15 @@ def train(
     from vigor.tasks import task_spec
 
     _threads()
+    _check_arguments(method=method, demos=demos, out=out, resume=resume)
     if resume is not None:
+        fixed = {"--config": config, "--set": set_, "--seed": seed, "--demos": demos, "--out": out}
+        given = [name for name, value in fixed.items() if value]
+        if given:
+            raise UserError(
+                f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
+                "only --iterations can be given)"
+            )
         run = RunDirectory(resume)
         resolved = read_run_config(run)
         for name, given, recorded in (("task", task, resolved.task), ("method", method, resolved.method)):
@@ -113,19 +124,36 @@ def train(
     else:
         if task is None:
             raise UserError("name the TASK to train on, or --resume a run directory")
-        method = method or "vigor"
+        method = "vigor" if method is None else method
         resolved = resolve_config(
             task_spec(task).name, method, config, set_, seed=seed, iterations=iterations,
-            data={"demos": demos} if demos != "builtin" else None,
+            data={"demos": demos} if demos not in (None, "builtin") else None,
         )  # fmt: skip
         if packaged_config(task, method) is None:
             console.print(f"note: {task} ships no config for {method}; every section's defaults apply")
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
+        if run.path.exists() and not run.path.is_dir():
+            raise UserError(f"--out {out}: is a file, not a run directory")
         if (run.path / "metrics.csv").exists() or (run.path / "checkpoints").exists():
             raise UserError(f"{out}: already holds a run; continue it with --resume or choose another --out")
+        try:
+            run.path.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise UserError(f"--out {out}: cannot create the run directory ({error.strerror})") from None
     _train_with_progress(resolved, run, resume is not None)
+
+
+def _check_arguments(**values: str | Path | None) -> None:
+    """An option given as an empty string is one line naming it (an empty ``--method`` used to train VIGOR),
+    and so is an ``--out`` of the working directory itself (an empty ``--out`` is one: typer reads "" as
+    ".", which wrote the run's files among the user's)."""
+    for name, value in values.items():
+        if isinstance(value, str) and not value.strip():
+            raise UserError(f"--{name}: empty")
+        if name == "out" and isinstance(value, Path) and value == Path("."):
+            raise UserError("--out: empty or the working directory itself; name a run directory")
 
 
 def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool) -> None:
@@ -259,6 +287,15 @@ def demos_generate(
     demos = layout[2] if demos is None else demos
     if demo_contexts > contexts or min(contexts, demo_contexts, demos) < 1:
         raise UserError("--demo-contexts must be between 1 and --contexts, --demos at least 1")
+    # the bounds of the data settings a run could use (data.num_train_contexts ...), checked before the
+    # expert allocates anything
+    if contexts > MAX_GENERATED_CONTEXTS or demo_contexts * demos > MAX_GENERATED_DEMOS:
+        raise UserError(
+            f"--contexts {contexts}, --demo-contexts {demo_contexts} x --demos {demos}: at most "
+            f"{MAX_GENERATED_CONTEXTS} contexts and {MAX_GENERATED_DEMOS} demonstrations in all"
+        )
+    if seed is not None and not 0 <= seed < 2**63:
+        raise UserError(f"--seed {seed}: must be a non-negative integer below 2^63")
     dataset = builtin_dataset(task_, contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed)
     save_dataset(dataset, out)
     console.print(f"wrote {out}: {demo_contexts} contexts x {demos} demonstrations of {task}")

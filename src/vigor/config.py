@@ -35,6 +35,8 @@ from vigor.errors import UserError
 #: Largest config file read (bytes) and longest value quoted in an error message (characters).
 MAX_CONFIG_BYTES = 1_000_000
 MAX_QUOTED = 60
+#: The longest scalar a YAML config may hold (a path is at most 4096 bytes on Linux).
+MAX_YAML_SCALAR = 4096
 
 
 @dataclass(frozen=True)
@@ -248,14 +250,34 @@ def parse_set(assignments: list[str]) -> dict[str, Any]:
 
 
 class _BoundedLoader(yaml.SafeLoader):
-    """A safe loader that refuses aliases: a config never needs them, and nested aliases expand
-    exponentially (the "billion laughs")."""
+    """A safe loader that refuses aliases (a config never needs them, and nested aliases expand
+    exponentially: the "billion laughs"), a key twice in one mapping (YAML would keep the last silently)
+    and scalars longer than :data:`MAX_YAML_SCALAR` characters."""
 
     def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed", event.start_mark)
         return super().compose_node(parent, index)
+
+    def construct_scalar(self, node):  # noqa: ANN001, ANN201 - PyYAML's signature
+        if isinstance(node.value, str) and len(node.value) > MAX_YAML_SCALAR:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"a value longer than {MAX_YAML_SCALAR} characters", node.start_mark
+            )
+        return super().construct_scalar(node)
+
+    def construct_mapping(self, node, deep=False):  # noqa: ANN001, ANN201 - PyYAML's signature
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, (str, int, float, bool)) or key is None:
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"the key {str(key)[:MAX_QUOTED]!r} appears twice", key_node.start_mark
+                    )
+                seen.add(key)
+        return super().construct_mapping(node, deep)
 
 
 def _safe_yaml(text: str, where: str) -> Any:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from vigor.config import Config, build_config, check_sections, parse_set, read_yaml
+from vigor.config import Config, apply_overrides, build_config, check_sections, parse_set, read_yaml
 from vigor.demos import load_demos
 from vigor.demos.split import ExperimentData, split_data
 from vigor.errors import UserError
@@ -130,8 +130,8 @@ def evaluate_run(
     """Re-evaluate the policies of a run's last checkpoint (optionally with ``samples`` per component),
     with the evaluation generator of the iteration that produced them."""
     config = read_run_config(run)
-    if samples is not None:
-        config.evaluation.samples_per_component = samples
+    if samples is not None:  # checked like the setting it overrides
+        apply_overrides(config, {"evaluation": {"samples_per_component": samples}}, "--samples")
     task, data = prepare(config)
     splits = evaluate_checkpoint(method_class(config.method)(config, task, data), run)
     return config, task, data, splits
