@@ -256,7 +256,9 @@ def test_bc_s_reproduces_single_mode_demonstrations_closed_loop(tmp_path):
 def test_bcgmm_s_on_bimodal_demonstrations_evaluates_to_both_modes(tmp_path):
     """BC-GMM(S) (one fixed component per trajectory) on two modes: at every train context one component
     reproduces each mode closed loop, so the two are distinct solutions."""
-    overrides = ["bc.num_components=2", "bc.train_mixture_weights=false"]
+    # 150 epochs: with the paper's observation timing 100 left one context's mode-0 component just short
+    # of target 1 on one thread (docs/decisions.md)
+    overrides = ["bc.num_components=2", "bc.train_mixture_weights=false", "bc.epochs=150"]
     task, data, row, train, mode_of = _closed_loop(tmp_path, "bcgmm-s", {0, 1}, overrides)
     assert row["train/success_rate"] == 1.0 and row["train/distinct_solutions"] == 2.0
     gaps = _path_gaps(task, data, train)  # [C, 2, n]
