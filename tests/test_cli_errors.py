@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -190,3 +192,25 @@ def test_config_yaml_refuses_duplicate_keys_and_huge_values(tmp_path, text, frag
     (tmp_path / "c.yaml").write_text(text)
     result = vigor("train", "planar-reacher", "--config", "c.yaml", cwd=tmp_path)
     assert_one_line_error(result, "c.yaml", fragment)
+
+
+def test_progress_reaches_a_log_file_while_the_run_runs(tmp_path):
+    """With stderr a file (a Slurm log, ``2> log``), progress is plain lines written as the run goes, not
+    a live bar that reaches the file only at the end."""
+    log = tmp_path / "log"
+    command = [sys.executable, "-m", "vigor.cli", "train", "planar-reacher", "--iterations", "6",
+               "--set", "evaluation.samples_per_component=4", "--out", "run"]  # fmt: skip
+    env = {**os.environ, "VIGOR_PROGRESS_INTERVAL_S": "1"}
+    with log.open("w") as stderr:
+        process = subprocess.Popen(command, stderr=stderr, stdout=subprocess.DEVNULL, cwd=tmp_path, env=env)
+        seen_while_running = False
+        while process.poll() is None:
+            if "progress: vigor planar-reacher" in log.read_text():
+                seen_while_running = True
+                break
+            time.sleep(0.2)
+        assert process.wait(timeout=300) == 0, log.read_text()
+    assert seen_while_running, log.read_text()
+    lines = [line for line in log.read_text().splitlines() if line.startswith("progress:")]
+    assert lines[-1].startswith("progress: vigor planar-reacher 6/6 iterations, elapsed ")
+    assert "remaining 0:00:00" in lines[-1] and "\x1b" not in log.read_text()  # no terminal codes
