@@ -25,6 +25,7 @@ from rich.table import Table  # noqa: E402
 
 from vigor import names  # noqa: E402
 from vigor.errors import RunInterrupted, UserError  # noqa: E402
+from vigor.progress import BarProgress, PlainProgress  # noqa: E402
 
 if TYPE_CHECKING:
     from vigor.config import Config
@@ -156,93 +157,19 @@ def _check_arguments(**values: str | Path | None) -> None:
             raise UserError("--out: empty or the working directory itself; name a run directory")
 
 
-#: Seconds between the plain progress lines when stderr is no terminal (a Slurm log, ``2> log``).
-PROGRESS_INTERVAL_S = float(os.environ.get("VIGOR_PROGRESS_INTERVAL_S", "30"))
-
-
-class _PlainProgress:
-    """Progress as plain lines on stderr, every :data:`PROGRESS_INTERVAL_S` seconds and at the end, for a
-    stderr that is no terminal (a live bar would reach a log file only when the run ends)."""
-
-    def __init__(self, name: str, unit: str) -> None:
-        self.name, self.unit = name, unit
-        self.started = self.last = time.monotonic()
-        self.first: int | None = None
-        self.success = "-"
-
-    def __call__(self, completed: int, total: int, row: dict[str, float]) -> None:
-        now = time.monotonic()
-        if self.first is None:
-            self.first = completed  # a resumed run's rate counts from where it resumed
-        if (success := row.get("test/success_rate")) is not None:
-            self.success = f"{success:.2f}"
-        if now - self.last < PROGRESS_INTERVAL_S and completed < total:
-            return
-        self.last = now
-        elapsed = now - self.started
-        done = completed - self.first
-        remaining = _clock(elapsed / done * (total - completed)) if done > 0 else "-"
-        print(
-            f"progress: {self.name} {completed}/{total} {self.unit}, elapsed {_clock(elapsed)}, remaining "
-            f"{remaining}, test success {self.success}",
-            file=sys.stderr, flush=True,
-        )  # fmt: skip
-
-
-def _clock(seconds: float) -> str:
-    minutes, second = divmod(int(seconds), 60)
-    return f"{minutes // 60}:{minutes % 60:02d}:{second:02d}"
-
-
 def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool) -> None:
     """Train with a progress bar on stderr (plain lines when stderr is no terminal), then print the
     summary table."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
     from vigor.methods import METHODS
     from vigor.runner import train as train_run
 
     unit = METHODS[resolved.method].progress_unit
     name = f"{resolved.method} {resolved.task}"
-    if not console.is_terminal:
-        summary = train_run(resolved, run, resume=resume, progress=_PlainProgress(name, unit))
-        _print_summary(summary)
-        console.print(f"run directory: {run.path}")
-        return
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn(unit),
-        TimeElapsedColumn(),
-        TextColumn("remaining"),
-        TimeRemainingColumn(),
-        TextColumn("test success {task.fields[success]}"),
-    )
-    # the bar starts with the first report, once the run's inputs have been read and checked, so that a
-    # bad input ends in its one error line alone
-    bar = Progress(*columns, console=console, transient=False)
-    jobs = []
-
-    def progress(completed: int, total: int, row: dict[str, float]) -> None:
-        if not jobs:
-            bar.start()
-            jobs.append(bar.add_task(name, total=total, success="-", completed=completed))
-        success = row.get("test/success_rate")
-        fields = {"success": f"{success:.2f}"} if success is not None else {}
-        bar.update(jobs[0], completed=completed, total=total, **fields)
-
+    progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
     try:
         summary = train_run(resolved, run, resume=resume, progress=progress)
     finally:
-        bar.stop()
+        progress.stop()
     _print_summary(summary)
     console.print(f"run directory: {run.path}")
 
