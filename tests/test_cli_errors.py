@@ -214,3 +214,30 @@ def test_progress_reaches_a_log_file_while_the_run_runs(tmp_path):
     lines = [line for line in log.read_text().splitlines() if line.startswith("progress:")]
     assert lines[-1].startswith("progress: vigor planar-reacher 6/6 iterations, elapsed ")
     assert "remaining 0:00:00" in lines[-1] and "\x1b" not in log.read_text()  # no terminal codes
+
+
+@pytest.mark.parametrize("delay", [1.0, 4.0])
+def test_ctrl_c_at_any_moment_is_one_line(tmp_path, delay):
+    """Ctrl-C during start-up (reading, setting up) or in a run: one ``stopped:`` line, exit status 130."""
+    import signal
+
+    command = [
+        sys.executable,
+        "-m",
+        "vigor.cli",
+        "train",
+        "planar-reacher",
+        "--iterations",
+        "50",
+        "--out",
+        "r",
+    ]
+    process = subprocess.Popen(
+        command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, cwd=tmp_path, text=True
+    )
+    time.sleep(delay)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=300)
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert process.returncode == 130, stderr
+    assert len(lines) == 1 and lines[0].startswith("stopped:"), stderr

@@ -49,6 +49,9 @@ app.add_typer(demos_app, name="demos")
 console = Console(stderr=True, soft_wrap=True)  # a note is one line, however long
 
 
+INTERRUPTED = "stopped: interrupted (Ctrl-C) outside a run's safe points"
+
+
 def user_errors(command):
     """Turn :class:`UserError` into one line on stderr and exit status 2, and a run stopped by a signal
     into one line and exit status 128 + the signal's number (the shell's convention)."""
@@ -63,6 +66,9 @@ def user_errors(command):
         except RunInterrupted as stop:
             print(f"stopped: {stop}", file=sys.stderr)
             raise typer.Exit(128 + stop.signal_number) from None
+        except KeyboardInterrupt:  # Ctrl-C outside a run's safe points: start-up, reading, evaluation
+            print(INTERRUPTED, file=sys.stderr)
+            raise typer.Exit(130) from None
 
     return wrapper
 
@@ -466,7 +472,13 @@ def _sweep_status(spec: SweepSpec) -> None:
 
 
 def main() -> None:
-    app()
+    """The ``vigor`` command: the typer app, with a Ctrl-C outside a run's safe points (start-up, reading
+    files, evaluation) as one line and the shell's exit status 130 rather than a traceback."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 if __name__ == "__main__":
