@@ -241,3 +241,9 @@ def test_ctrl_c_at_any_moment_is_one_line(tmp_path, delay):
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert process.returncode == 130, stderr
     assert len(lines) == 1 and lines[0].startswith("stopped:"), stderr
+
+
+def test_control_characters_in_an_echoed_value_are_escaped(tmp_path):
+    result = vigor("train", "planar-reacher", "--demos", "\x1b[31mred\u202e.npz", cwd=tmp_path)
+    assert_one_line_error(result, "\\x1b[31mred\\u202e.npz")
+    assert "\x1b" not in result.stderr and "\u202e" not in result.stderr

@@ -16,6 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import functools  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import unicodedata  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Annotated  # noqa: E402
 
@@ -52,6 +53,15 @@ console = Console(stderr=True, soft_wrap=True)  # a note is one line, however lo
 INTERRUPTED = "stopped: interrupted (Ctrl-C) outside a run's safe points"
 
 
+def printable(text: str) -> str:
+    """``text`` with control and format characters (terminal escapes, bidirectional overrides such as
+    U+202E) escaped, so that a value echoed in an error cannot rewrite the user's terminal."""
+    return "".join(
+        char.encode("unicode_escape").decode("ascii") if unicodedata.category(char) in ("Cc", "Cf") else char
+        for char in text
+    )
+
+
 def user_errors(command):
     """Turn :class:`UserError` into one line on stderr and exit status 2, and a run stopped by a signal
     into one line and exit status 128 + the signal's number (the shell's convention)."""
@@ -61,7 +71,7 @@ def user_errors(command):
         try:
             return command(*args, **kwargs)
         except UserError as error:
-            print(f"error: {error}", file=sys.stderr)
+            print(f"error: {printable(str(error))}", file=sys.stderr)
             raise typer.Exit(2) from None
         except RunInterrupted as stop:
             print(f"stopped: {stop}", file=sys.stderr)
