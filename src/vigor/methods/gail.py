@@ -256,15 +256,13 @@ class Gail(Method):
     def train_discriminator(self) -> dict[str, float]:
         """One discriminator update (imitation's ``train_disc``) on our next expert minibatch, normalised
         as the generator's observations are, and generator transitions of the last round; its stats."""
-        observe = None if self.observation_norm is None else self.observe
-        return self.gail.train_disc(expert_samples=self.expert.batch(observe))
+        return self.gail.train_disc(expert_samples=self.expert.batch(self.observe))
 
     def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
         config = self.config
         return evaluate_splits_closed_loop(
             self.task, self.ppo.policy, self.data, config.evaluation.samples_per_component,
-            config.seed, iteration, self.options, config.gail.actions,
-            None if self.observation_norm is None else self.observe,
+            config.seed, iteration, self.options, config.gail.actions, self.observe,
         )  # fmt: skip
 
     def discriminator_accuracy(self, expert: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> float:
