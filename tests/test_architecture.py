@@ -129,7 +129,7 @@ def test_the_layers_hold_for_every_import():
     broken = []
     for file in sorted(SOURCE.rglob("*.py")):
         source = _module_name(file)
-        if source == "vigor.cli":
+        if source in ("vigor.cli", "vigor.__main__"):  # the program's entry imports the CLI
             continue
         for layer, banned in forbidden.items():
             if source == layer or source.startswith(layer + "."):

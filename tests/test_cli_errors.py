@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vigor import interrupts
 from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import save_dataset
 from vigor.tasks import get_task
@@ -216,22 +217,13 @@ def test_progress_reaches_a_log_file_while_the_run_runs(tmp_path):
     assert "remaining 0:00:00" in lines[-1] and "\x1b" not in log.read_text()  # no terminal codes
 
 
-@pytest.mark.parametrize("delay", [1.0, 4.0])
+@pytest.mark.parametrize("delay", [0.15, 0.5, 1.0, 2.0, 4.0])
 def test_ctrl_c_at_any_moment_is_one_line(tmp_path, delay):
-    """Ctrl-C during start-up (reading, setting up) or in a run: one ``stopped:`` line, exit status 130."""
+    """Ctrl-C while the command line is imported, during start-up (the library's imports, reading, setting
+    up) or in a run: one ``stopped:`` line, exit status 130 (vigor.interrupts)."""
     import signal
 
-    command = [
-        sys.executable,
-        "-m",
-        "vigor.cli",
-        "train",
-        "planar-reacher",
-        "--iterations",
-        "50",
-        "--out",
-        "r",
-    ]
+    command = [sys.executable, "-m", "vigor", "train", "planar-reacher", "--iterations", "50", "--out", "r"]
     process = subprocess.Popen(
         command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, cwd=tmp_path, text=True
     )
@@ -241,6 +233,37 @@ def test_ctrl_c_at_any_moment_is_one_line(tmp_path, delay):
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert process.returncode == 130, stderr
     assert len(lines) == 1 and lines[0].startswith("stopped:"), stderr
+
+
+def test_ctrl_c_inside_an_import_ends_at_once_and_a_swallowed_one_still_stops(tmp_path):
+    """In the import system the handler ends the process itself (an exception raised there can abort a C
+    extension's initialisation or be swallowed); a KeyboardInterrupt swallowed elsewhere (a ``__del__``)
+    still stops the command where it next asks."""
+    (tmp_path / "slow_module.py").write_text("import os, signal\nos.kill(os.getpid(), signal.SIGINT)\n")
+    program = (
+        "import sys; from vigor import interrupts; interrupts.install()\n"
+        "import slow_module\n"
+        "print('went on', file=sys.stderr)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", program], cwd=tmp_path, capture_output=True, text=True)
+    assert result.returncode == 130 and result.stderr == interrupts.INTERRUPTED + "\n", result.stderr
+    program = (
+        "import gc, os, signal, sys; from vigor import interrupts; interrupts.install()\n"
+        "class Swallows:\n"
+        "    def __del__(self):\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "Swallows(); gc.collect()\n"
+        "print('went on', interrupts.interrupted(), file=sys.stderr)\n"
+        "from vigor.runtime import stop_at_safe_points\n"
+        "try:\n"
+        "    with stop_at_safe_points():\n"
+        "        print('ran', file=sys.stderr)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('stopped before the run', file=sys.stderr)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", program], cwd=tmp_path, capture_output=True, text=True)
+    assert "went on True" in result.stderr and "stopped before the run" in result.stderr, result.stderr
+    assert "ran" not in result.stderr.replace("stopped before the run", "")
 
 
 def test_control_characters_in_an_echoed_value_are_escaped(tmp_path):

@@ -24,7 +24,7 @@ import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from vigor import names  # noqa: E402
+from vigor import interrupts, names  # noqa: E402
 from vigor.errors import RunInterrupted, UserError  # noqa: E402
 from vigor.progress import BarProgress, PlainProgress  # noqa: E402
 
@@ -48,9 +48,6 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
 app.add_typer(demos_app, name="demos")
 console = Console(stderr=True, soft_wrap=True)  # a note is one line, however long
-
-
-INTERRUPTED = "stopped: interrupted (Ctrl-C) outside a run's safe points"
 
 
 def printable(text: str) -> str:
@@ -77,8 +74,8 @@ def user_errors(command):
             print(f"stopped: {stop}", file=sys.stderr)
             raise typer.Exit(128 + stop.signal_number) from None
         except KeyboardInterrupt:  # Ctrl-C outside a run's safe points: start-up, reading, evaluation
-            print(INTERRUPTED, file=sys.stderr)
-            raise typer.Exit(130) from None
+            interrupts.report()
+            raise typer.Exit(interrupts.EXIT_STATUS) from None
 
     return wrapper
 
@@ -483,12 +480,19 @@ def _sweep_status(spec: SweepSpec) -> None:
 
 def main() -> None:
     """The ``vigor`` command: the typer app, with a Ctrl-C outside a run's safe points (start-up, reading
-    files, evaluation) as one line and the shell's exit status 130 rather than a traceback."""
+    files, evaluation) as one line and exit status 130 whenever it comes (vigor.interrupts)."""
+    interrupts.install()
     try:
         app()
     except KeyboardInterrupt:
-        print(INTERRUPTED, file=sys.stderr)
-        raise SystemExit(130) from None
+        interrupts.report()
+        raise SystemExit(interrupts.EXIT_STATUS) from None
+    except SystemExit as end:  # typer turns an interrupt outside the commands into a silent exit 130
+        if end.code == interrupts.EXIT_STATUS and interrupts.interrupted():
+            interrupts.report()
+        raise
+    finally:
+        interrupts.finish()
 
 
 if __name__ == "__main__":

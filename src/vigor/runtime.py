@@ -21,6 +21,8 @@ from collections.abc import Iterator
 
 import torch
 
+from vigor import interrupts
+
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
 
 
@@ -108,6 +110,7 @@ def stop_at_safe_points() -> Iterator[None]:
     points. A second signal stops at once. Outside the main thread (where handlers cannot be set)
     nothing changes."""
     global _stop_signal
+    interrupts.raise_if_interrupted()  # a Ctrl-C during start-up whose KeyboardInterrupt was swallowed
     _stop_signal = 0
     try:
         previous = {number: signal.signal(number, _request_stop) for number in STOP_SIGNALS}
