@@ -288,7 +288,7 @@ def _npy_header(shape: tuple[int, ...], dtype: str = "<f8") -> bytes:
 @pytest.mark.parametrize(
     ("members", "message"),
     [
-        ({"contexts.npy": _npy_header((10**13,)) + b"\0" * 64}, "more than a dataset may hold"),
+        ({"contexts.npy": _npy_header((10**13,)) + b"\0" * 64}, "bytes a file may hold"),
         ({"contexts.npy": _npy_header((1000, 4)) + b"\0" * 64}, "more data than the file holds"),
         ({"contexts.npy": b"just some bytes, not an array"}, "contexts is not a .npy array"),
         (

@@ -40,9 +40,6 @@ if TYPE_CHECKING:
 # would add about 0.05 s, BENCHMARKS.md); an unknown task's error lists them.
 TASK_NAMES = ", ".join(names.BUILTIN_TASKS) + " or an installed task"
 METHOD_NAMES = "|".join(names.METHODS)
-#: ``vigor demos generate``'s largest counts: contexts (the data settings' train + test bounds) and
-#: demonstrations in all (the paper's human data has 120; each costs the expert a trajectory optimisation).
-MAX_GENERATED_CONTEXTS, MAX_GENERATED_DEMOS = 20_000, 100_000
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
@@ -270,7 +267,7 @@ def demos_generate(
 ) -> None:
     """Generate synthetic expert demonstrations for TASK (the built-in dataset with the defaults)."""
     from vigor.demos import save_dataset
-    from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset
+    from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset, check_generated_counts
     from vigor.tasks import get_task, task_spec
 
     _threads()
@@ -279,17 +276,7 @@ def demos_generate(
     contexts = layout[0] if contexts is None else contexts
     demo_contexts = layout[1] if demo_contexts is None else demo_contexts
     demos = layout[2] if demos is None else demos
-    if demo_contexts > contexts or min(contexts, demo_contexts, demos) < 1:
-        raise UserError("--demo-contexts must be between 1 and --contexts, --demos at least 1")
-    # the bounds of the data settings a run could use (data.num_train_contexts ...), checked before the
-    # expert allocates anything
-    if contexts > MAX_GENERATED_CONTEXTS or demo_contexts * demos > MAX_GENERATED_DEMOS:
-        raise UserError(
-            f"--contexts {contexts}, --demo-contexts {demo_contexts} x --demos {demos}: at most "
-            f"{MAX_GENERATED_CONTEXTS} contexts and {MAX_GENERATED_DEMOS} demonstrations in all"
-        )
-    if seed is not None and not 0 <= seed < 2**63:
-        raise UserError(f"--seed {seed}: must be a non-negative integer below 2^63")
+    check_generated_counts(task_, contexts, demo_contexts, demos, seed)
     dataset = builtin_dataset(task_, contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed)
     save_dataset(dataset, out)
     console.print(f"wrote {out}: {demo_contexts} contexts x {demos} demonstrations of {task}")

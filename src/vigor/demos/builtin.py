@@ -12,13 +12,45 @@ from __future__ import annotations
 
 import numpy as np
 
+from vigor.arrays import MAX_BYTES_VARIABLE, max_bytes
 from vigor.demos.dataset import DemoDataset, load_dataset
+from vigor.errors import UserError
 from vigor.tasks import task_spec
 from vigor.tasks.base import Task
 
 BUILTIN_SEED = 20221214
 
 _cache: dict[tuple, DemoDataset] = {}
+
+
+#: ``vigor demos generate``'s largest counts: contexts (the data settings' train + test bounds) and
+#: demonstrations in all (the paper's human data has 120; each costs the expert a trajectory optimisation).
+MAX_GENERATED_CONTEXTS, MAX_GENERATED_DEMOS = 20_000, 100_000
+
+
+def check_generated_counts(
+    task: Task, contexts: int, demo_contexts: int, demos: int, seed: int | None
+) -> None:
+    """Refuse, before the expert allocates anything, counts outside the bounds above, a seed numpy cannot
+    take, and a dataset larger than a dataset file may hold (:func:`vigor.arrays.max_bytes`, the cap its
+    reader applies)."""
+    if demo_contexts > contexts or min(contexts, demo_contexts, demos) < 1:
+        raise UserError("--demo-contexts must be between 1 and --contexts, --demos at least 1")
+    if contexts > MAX_GENERATED_CONTEXTS or demo_contexts * demos > MAX_GENERATED_DEMOS:
+        raise UserError(
+            f"--contexts {contexts}, --demo-contexts {demo_contexts} x --demos {demos}: at most "
+            f"{MAX_GENERATED_CONTEXTS} contexts and {MAX_GENERATED_DEMOS} demonstrations in all"
+        )
+    if seed is not None and not 0 <= seed < 2**63:
+        raise UserError(f"--seed {seed}: must be a non-negative integer below 2^63")
+    # float64 trajectories [.., T, dof] and descriptors [.., T, F] of every demonstration, ProMP weights
+    per_demo = task.num_steps * (task.promp.num_dof + task.num_features) + task.promp.num_params
+    need = 8 * (demo_contexts * demos * per_demo + contexts * task.context_dim)
+    if need > max_bytes():
+        raise UserError(
+            f"--demo-contexts {demo_contexts} x --demos {demos}: the dataset would need {need} bytes, more "
+            f"than the {max_bytes()} a dataset file may hold ({MAX_BYTES_VARIABLE})"
+        )
 
 
 def builtin_dataset(

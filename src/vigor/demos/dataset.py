@@ -27,19 +27,17 @@ problem, which the CLI prints without a traceback.
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from vigor.arrays import read_npz
 from vigor.errors import UserError
 from vigor.tasks import TASKS, get_task
 from vigor.tasks.base import Task
-from vigor.tasks.original_format import LOAD_ERRORS
 
 #: Version of the file layout written by :func:`save_dataset`; :func:`load_dataset` reads only this one.
 FORMAT_VERSION = 1
@@ -167,7 +165,7 @@ def load_dataset(
         raise UserError(f"{where}: not found")
     if path.is_dir():
         raise UserError(f"{where}: is a directory, not a .npz file")
-    raw = _read_npz(path, where)
+    raw = read_npz(path, where, keys=_KEYS)
 
     missing = [key for key in _REQUIRED_KEYS if key not in raw]
     if missing:
@@ -207,71 +205,7 @@ def load_dataset(
     return dataset
 
 
-#: Largest number of elements of any one array of a dataset (float64: 2 GB) and of a text entry.
-MAX_ELEMENTS = 250_000_000
-MAX_TEXT = 100_000
 _KEYS = frozenset(_REQUIRED_KEYS + _OPTIONAL_KEYS)
-
-
-def _read_npz(path: Path, where: str) -> dict[str, np.ndarray]:
-    """All arrays of an npz archive. Every member is checked before it is decompressed or allocated: its
-    name (a known key), its ``.npy`` header (dtype, shape), and the size that shape needs against the size
-    the archive declares for the member and a bound per key; only then is it read."""
-    invalid = f"{where}: not a valid .npz file (truncated or wrong format)"
-    try:
-        archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
-        if path.is_file() and path.read_bytes()[:6] == b"\x93NUMPY":
-            raise UserError(f"{where}: not a valid .npz file (it holds a single .npy array)") from None
-        raise UserError(invalid) from None
-    arrays: dict[str, np.ndarray] = {}
-    with archive:
-        for info in archive.infolist():
-            key = info.filename.removesuffix(".npy")
-            if key not in _KEYS or not info.filename.endswith(".npy"):
-                known = ", ".join(_REQUIRED_KEYS + _OPTIONAL_KEYS)
-                raise UserError(f"{where}: unknown key {key!r} (a dataset has {known})")
-            if key in arrays:
-                raise UserError(f"{where}: key {key!r} appears twice")
-            try:
-                with archive.open(info) as member:
-                    _check_header(member, info.file_size, key, where)
-                with archive.open(info) as member:
-                    arrays[key] = np.lib.format.read_array(member, allow_pickle=False)
-            except UserError:
-                raise
-            except ValueError as error:
-                if "Object arrays" in str(error) or "allow_pickle" in str(error):
-                    message = f"{where}: {key} holds pickled Python objects, which are not allowed"
-                    raise UserError(message) from None
-                raise UserError(invalid) from None
-            except (*LOAD_ERRORS, NotImplementedError, RuntimeError):
-                raise UserError(invalid) from None
-    return arrays
-
-
-def _check_header(member, declared_size: int, key: str, where: str) -> None:
-    """Refuse a member whose ``.npy`` header is damaged or describes an array of Python objects, one larger
-    than :data:`MAX_ELEMENTS` or larger than the member itself (dtypes are checked per key afterwards)."""
-    try:
-        version = np.lib.format.read_magic(member)
-        read = (
-            np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        )
-        header = read(member, max_header_size=10_000)
-    except Exception as error:  # numpy parses the untrusted header text: any failure means "not an .npy"
-        raise UserError(f"{where}: {key} is not a .npy array ({error.__class__.__name__})") from None
-    shape, _, dtype = header
-    if dtype.hasobject:
-        raise UserError(f"{where}: {key} holds pickled Python objects, which are not allowed")
-    count = math.prod(shape)
-    bound = MAX_TEXT if dtype.kind == "U" else MAX_ELEMENTS
-    if count > bound or (dtype.kind == "U" and dtype.itemsize > 4 * MAX_TEXT):
-        raise UserError(f"{where}: {key} claims shape {list(shape)}, more than a dataset may hold")
-    if count * dtype.itemsize > declared_size:
-        raise UserError(
-            f"{where}: {key} claims shape {list(shape)}, more data than the file holds (truncated?)"
-        )
 
 
 def _task_named(name: str, where: str) -> Task:

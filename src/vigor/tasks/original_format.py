@@ -1,25 +1,18 @@
 """Reading the original VIGOR repository's data files: ``.npy`` files and single-array ``.npz`` archives
-(key ``arr_0``), checked for shape and finiteness, and checks that the project reproduces the stored
+(key ``arr_0``), read by the bounded reader (:mod:`vigor.arrays`: size, dtype, shape and finiteness
+checked), and checks that the project reproduces the stored
 derived arrays. The tasks' importers (``tasks/<name>/original.py``) are built from these.
 """
 
 from __future__ import annotations
 
-import pickle
-import zipfile
-import zlib
 from pathlib import Path
 
 import numpy as np
 
+from vigor.arrays import read_single_array
 from vigor.errors import UserError
 
-#: Everything np.load and the zip/zlib layers underneath raise on truncated, corrupt or foreign files. A
-#: text file ends up in the pickle branch of np.load (ValueError with allow_pickle=False), a zero-byte file
-#: raises EOFError, a cut-off zip BadZipFile, a corrupt member zlib.error or BadZipFile (bad CRC).
-LOAD_ERRORS = (
-    zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, pickle.UnpicklingError, KeyError,
-)  # fmt: skip
 #: Largest allowed difference between the rollout of the stored ProMP weights and the stored rollouts.
 #: The shipped planar data agrees to 4.4e-16; a wrong basis (other basis centres) or a wrong weight scale
 #: gives errors of order 0.1 rad, so any value in between separates the two, and 1e-9 leaves room for data
@@ -40,43 +33,11 @@ def read_array(path: Path, pattern: list[int | str] | None = None) -> np.ndarray
 
     Raises:
         UserError: ``"<path>: <problem>"`` when the file is missing, unreadable, not numeric, of another
-            shape or not finite.
+            shape, empty, larger than the cap or not finite (:mod:`vigor.arrays`, which reads it).
     """
-    if not path.is_file():
-        raise UserError(f"{path}: not found" if not path.exists() else f"{path}: not a file")
-    invalid = f"{path}: not a valid {path.suffix or 'numpy'} file (truncated or wrong format)"
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if isinstance(loaded, np.lib.npyio.NpzFile):
-            with loaded:
-                if "arr_0" not in loaded.files:
-                    present = ", ".join(loaded.files) or "no arrays"
-                    raise UserError(f"{path}: missing key 'arr_0' (has {present})")
-                array = loaded["arr_0"]
-        else:
-            array = loaded
-    except UserError:
-        raise
-    except ValueError as error:
-        # "Object arrays cannot be loaded ..." is a real .npy of Python objects; anything else that is not a
-        # numpy file (text, say) lands in np.load's pickle branch and is reported as malformed.
-        if "Object arrays" in str(error):
-            raise UserError(f"{path}: holds pickled Python objects, not a numeric array") from None
-        raise UserError(invalid) from None
-    except LOAD_ERRORS:
-        raise UserError(invalid) from None
+    array = read_single_array(path, str(path), pattern)
     if array.dtype.kind not in "fiu":
         raise UserError(f"{path}: expected a numeric array, got dtype {array.dtype}")
-    if pattern is not None and (
-        array.ndim != len(pattern)
-        or any(
-            isinstance(want, int) and size != want for size, want in zip(array.shape, pattern, strict=True)
-        )
-    ):
-        expected = ", ".join(str(entry) for entry in pattern)
-        raise UserError(f"{path}: has shape {list(array.shape)}, expected [{expected}]")
-    if not np.isfinite(array).all():
-        raise UserError(f"{path}: contains NaN or infinite values")
     return np.asarray(array, dtype=np.float64)
 
 
