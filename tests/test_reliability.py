@@ -7,6 +7,7 @@ import errno
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -362,3 +363,33 @@ def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_
     assert result.exit_code == 2, result.output
     assert "metrics.csv" in one_line(result.output)
     assert RunDirectory(run).load_checkpoint()["iteration"] == 2  # refused before training an iteration
+
+
+def test_summary_json_stays_json_when_a_metric_is_not_finite(tmp_path):
+    """A diverged metric is ``null`` in summary.json with its path under ``non_finite``, never the
+    ``NaN``/``Infinity`` tokens that JSON does not have."""
+    run = RunDirectory(tmp_path / "run")
+    run.path.mkdir()
+    summary = {"test": {"success_rate": 0.5, "total_reward": float("-inf"), "per": [1.0, np.float32("nan")]},
+               "iterations": np.int64(3), "wall_time_s": np.float64(2.5)}  # fmt: skip
+    run.write_summary(summary)
+    text = (run.path / "summary.json").read_text()
+    strict = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
+    assert strict["test"] == {"success_rate": 0.5, "total_reward": None, "per": [1.0, None]}
+    assert strict["non_finite"] == ["test.total_reward", "test.per[1]"]
+    assert strict["iterations"] == 3 and strict["wall_time_s"] == 2.5
+    assert run.read_summary() == strict
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [("[1, 2]", "a JSON list, not a mapping"), ('{"test": NaN}', "not JSON"), ("{", "not JSON"),
+     ('"done"', "a JSON str, not a mapping"), ("[" * 100_000, "not JSON")],
+)  # fmt: skip
+def test_a_damaged_summary_is_refused_in_one_line(tmp_path, text, problem):
+    run = RunDirectory(tmp_path / "run")
+    run.path.mkdir()
+    (run.path / "summary.json").write_text(text)
+    with pytest.raises(UserError, match=re.escape(problem)) as error:
+        run.read_summary()
+    assert "summary.json" in str(error.value) and "\n" not in str(error.value)

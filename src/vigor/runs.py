@@ -30,6 +30,7 @@ import fcntl
 import hashlib
 import io
 import json
+import math
 import os
 import pickle
 import warnings
@@ -39,6 +40,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from vigor import __version__
@@ -276,16 +278,30 @@ class RunDirectory:
 
     # ------------------------------------------------------------------ summary
     def write_summary(self, summary: dict[str, Any]) -> None:
-        self._write_atomically(self.path / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+        """Write ``summary.json``, always valid JSON: a non-finite number (a diverged metric) is written as
+        ``null`` and its dotted path listed under ``non_finite``."""
+        paths: list[str] = []
+        finite = _finite_json(summary, "", paths)
+        if paths:
+            finite["non_finite"] = paths
+        text = json.dumps(finite, indent=2, allow_nan=False) + "\n"
+        self._write_atomically(self.path / "summary.json", text.encode())
 
     def read_summary(self) -> dict[str, Any]:
+        """The run's ``summary.json``, refused in one line when it is missing, larger than
+        :data:`MAX_SUMMARY_BYTES`, not JSON, holds NaN or infinity, or is not a mapping."""
         file = self.path / "summary.json"
         if not file.is_file():
             raise UserError(f"{file}: not found (has the run finished?)")
+        if file.stat().st_size > MAX_SUMMARY_BYTES:
+            raise self.damaged("summary.json", f"damaged (larger than {MAX_SUMMARY_BYTES} bytes)")
         try:
-            return json.loads(file.read_text())
-        except (ValueError, UnicodeDecodeError):
+            summary = json.loads(file.read_text(), parse_constant=_refuse_constant)
+        except (ValueError, UnicodeDecodeError, RecursionError):
             raise self.damaged("summary.json", "damaged (not JSON)") from None
+        if not isinstance(summary, dict):
+            raise self.damaged("summary.json", f"damaged (a JSON {type(summary).__name__}, not a mapping)")
+        return summary
 
     # ------------------------------------------------------------------ writing
     def _write_atomically(self, target: Path, data: bytes | memoryview) -> None:
@@ -316,4 +332,31 @@ class RunDirectory:
 def _format(value: Any) -> Any:
     if isinstance(value, float):
         return repr(value)
+    return value
+
+
+#: Largest ``summary.json`` a reader takes (a finished run's is a few kilobytes).
+MAX_SUMMARY_BYTES = 10 << 20
+
+
+def _refuse_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _finite_json(value: Any, path: str, non_finite: list[str]) -> Any:
+    """``value`` with NaN and infinities (Python or NumPy floats) as ``None``, their paths collected."""
+    if isinstance(value, dict):
+        return {
+            key: _finite_json(item, f"{path}.{key}" if path else str(key), non_finite)
+            for key, item in value.items()
+        }
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(item, f"{path}[{index}]", non_finite) for index, item in enumerate(value)]
+    if isinstance(value, (float, np.floating)):
+        if not math.isfinite(value):
+            non_finite.append(path)
+            return None
+        return float(value)
+    if isinstance(value, np.integer):
+        return int(value)
     return value
