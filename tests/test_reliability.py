@@ -342,7 +342,45 @@ def test_a_run_too_large_for_the_machine_is_refused(tmp_path):
     args = ["train", "panda-reacher", "--set", "policy.samples_per_component=100000", "--out", str(tmp_path)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2
-    assert "GiB available" in one_line(result.output)
+    assert "GiB it may use (--max-memory, default 80% of the memory available)" in one_line(result.output)
+
+
+@pytest.mark.parametrize(
+    ("args", "env", "problem"),
+    [
+        (["--max-memory", "0.05"], {}, "more than the 0.0 GiB it may use"),  # the interpreter alone is more
+        (["--max-memory", "-1"], {}, "--max-memory: -1.0 GiB; give a positive number"),
+        ([], {"VIGOR_MAX_MEMORY_GIB": "0.05"}, "more than the 0.0 GiB it may use"),
+        ([], {"VIGOR_MAX_MEMORY_GIB": "lots"}, "VIGOR_MAX_MEMORY_GIB: expected a number of GiB"),
+    ],
+)
+def test_max_memory_refuses_a_run_before_it_starts(tmp_path, monkeypatch, args, env, problem):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    result = CliRunner().invoke(app, ["train", "planar-reacher", *args, "--out", str(tmp_path / "run"), *SET])
+    assert result.exit_code == 2, result.output
+    assert one_line(result.output).startswith("error: ") and problem in result.output
+    assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
+def test_a_run_whose_peak_passes_its_limit_stops_with_its_checkpoint(tmp_path):
+    """The limit holds during the run too: past it, the run ends after the iteration's checkpoint, in one
+    line, and resumes with a larger limit."""
+    from vigor.methods import method_class
+    from vigor.methods.driver import train as run_method
+    from vigor.runner import prepare
+
+    config = resolve_config("planar-reacher", "vigor", overrides=SMALL, iterations=3)
+    run = RunDirectory(tmp_path / "run")
+    run.write_config(config)
+    method = method_class("vigor")(config, *prepare(config))
+    over = r"used \d+\.\d+ GiB by iteration 0, more than the 0\.00 GiB"
+    with pytest.raises(UserError, match=over) as error:
+        run_method(method, run, memory_limit=1)
+    assert "\n" not in str(error.value) and "--resume" in str(error.value)
+    assert [int(row["iteration"]) for row in run.read_rows()] == [0]
+    summary = train(config, run, resume=True)
+    assert summary["iterations"] == 3
 
 
 @pytest.mark.parametrize(

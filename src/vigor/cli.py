@@ -106,6 +106,9 @@ def train(
         Path | None, typer.Option(help="Run directory (default runs/TASK-METHOD-seedN-TIME).")
     ] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
+    max_memory: Annotated[
+        float | None, typer.Option(help="GiB the run may use (default: 80% of the memory available).")
+    ] = None,
 ) -> None:
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
     from vigor.config import apply_overrides
@@ -121,7 +124,7 @@ def train(
         if given:
             raise UserError(
                 f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
-                "only --iterations can be given)"
+                "only --iterations and --max-memory can be given)"
             )
         run = RunDirectory(resume)
         resolved = read_run_config(run)
@@ -153,7 +156,7 @@ def train(
             run.path.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise UserError(f"--out {out}: cannot create the run directory ({error.strerror})") from None
-    _train_with_progress(resolved, run, resume is not None)
+    _train_with_progress(resolved, run, resume is not None, max_memory)
 
 
 def _check_arguments(**values: str | Path | None) -> None:
@@ -167,7 +170,7 @@ def _check_arguments(**values: str | Path | None) -> None:
             raise UserError("--out: empty or the working directory itself; name a run directory")
 
 
-def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool) -> None:
+def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_memory: float | None) -> None:
     """Train with a progress bar on stderr (plain lines when stderr is no terminal), then print the
     summary table."""
     from vigor.methods import METHODS
@@ -177,7 +180,7 @@ def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool) -> N
     name = f"{resolved.method} {resolved.task}"
     progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
     try:
-        summary = train_run(resolved, run, resume=resume, progress=progress)
+        summary = train_run(resolved, run, resume=resume, progress=progress, max_memory_gib=max_memory)
     finally:
         progress.stop()
     _print_summary(summary)

@@ -15,6 +15,7 @@ Example::
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from vigor.methods import method_class
 from vigor.methods.driver import Method, ProgressCallback, evaluate_checkpoint
 from vigor.methods.driver import train as run_method
 from vigor.runs import RunDirectory
-from vigor.runtime import available_memory_bytes
+from vigor.runtime import available_memory_bytes, resident_bytes
 from vigor.tasks import get_task, task_spec
 from vigor.tasks.base import Task
 
@@ -96,31 +97,64 @@ def train(
     run: RunDirectory | Path | str,
     resume: bool = False,
     progress: ProgressCallback | None = None,
+    max_memory_gib: float | None = None,
 ) -> dict[str, Any]:
     """Train ``config.method`` on ``config.task``, writing the run directory ``run``; returns the summary.
 
     With ``resume``, continue the run from its last checkpoint (``config`` is the run's own, see
-    :func:`read_run_config`).
+    :func:`read_run_config`). The run may use ``max_memory_gib`` (:func:`memory_limit_bytes`): refused
+    before it starts when its estimate is larger, stopped with its checkpoint when its peak passes it.
     """
     run = run if isinstance(run, RunDirectory) else RunDirectory(run)
     task, data = prepare(config)
     method = method_class(config.method)(config, task, data)
-    check_memory(method)
+    limit = memory_limit_bytes(max_memory_gib)
+    check_memory(method, limit)
     with run.lock():
         if not resume:
             run.write_config(config)
-        return run_method(method, run, resume=resume, progress=progress)
+        return run_method(method, run, resume=resume, progress=progress, memory_limit=limit)
 
 
-def check_memory(method: Method, fraction: float = 0.8) -> None:
-    """Refuse a run whose estimated peak memory exceeds ``fraction`` of what the machine has available."""
-    needed, available = method.memory_bytes(), available_memory_bytes()
-    if available is not None and needed > fraction * available:
+#: The memory limit of every run when ``--max-memory`` is not given (GiB; for sweeps and Slurm jobs, which
+#: inherit it); without either, :data:`DEFAULT_MEMORY_FRACTION` of the memory available at the start.
+MAX_MEMORY_VARIABLE = "VIGOR_MAX_MEMORY_GIB"
+DEFAULT_MEMORY_FRACTION = 0.8
+
+
+def memory_limit_bytes(max_memory_gib: float | None = None) -> int | None:
+    """The run's memory limit in bytes: ``max_memory_gib`` (``--max-memory``), else
+    ``VIGOR_MAX_MEMORY_GIB``, else 80 % of the available memory (None when that is unknown)."""
+    where = "--max-memory"
+    if max_memory_gib is None and os.environ.get(MAX_MEMORY_VARIABLE, "").strip():
+        where, text = MAX_MEMORY_VARIABLE, os.environ[MAX_MEMORY_VARIABLE].strip()
+        try:
+            max_memory_gib = float(text)
+        except ValueError:
+            raise UserError(f"{where}: expected a number of GiB, got {text[:40]!r}") from None
+    if max_memory_gib is not None:
+        if not 0 < max_memory_gib < 2**20:
+            raise UserError(f"{where}: {max_memory_gib} GiB; give a positive number of GiB below 2^20")
+        return int(max_memory_gib * 2**30)
+    available = available_memory_bytes()
+    return None if available is None else int(DEFAULT_MEMORY_FRACTION * available)
+
+
+def estimated_peak_bytes(method: Method) -> int:
+    """The run's estimated peak resident memory: what the process holds now (interpreter, libraries, the
+    data) plus the method's own estimate of its working memory (:meth:`Method.memory_bytes`)."""
+    return resident_bytes() + method.memory_bytes()
+
+
+def check_memory(method: Method, limit: int | None) -> None:
+    """Refuse a run whose estimated peak memory exceeds ``limit`` (bytes)."""
+    needed = estimated_peak_bytes(method)
+    if limit is not None and needed > limit:
         config = method.config
         raise UserError(
-            f"{config.task}/{config.method}: needs about {needed / 2**30:.1f} GiB, more than "
-            f"{fraction:.0%} of the {available / 2**30:.1f} GiB available; use fewer samples, components or "
-            "contexts (e.g. --set policy.samples_per_component=...)"
+            f"{config.task}/{config.method}: needs about {needed / 2**30:.1f} GiB, more than the "
+            f"{limit / 2**30:.1f} GiB it may use (--max-memory, default 80% of the memory available); use "
+            "fewer samples, components or contexts (e.g. --set policy.samples_per_component=...)"
         )
 
 

@@ -13,6 +13,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import resource
 import signal
 import sys
 import time
@@ -123,6 +124,21 @@ def stop_at_safe_points() -> Iterator[None]:
         for number, handler in previous.items():
             signal.signal(number, handler)
         _stop_signal = 0
+
+
+def resident_bytes() -> int:
+    """This process's resident memory now (``/proc/self/statm``; its peak where that is missing)."""
+    try:
+        with open("/proc/self/statm") as handle:
+            return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return peak_resident_bytes()
+
+
+def peak_resident_bytes() -> int:
+    """The most resident memory this process has held (``getrusage``: KiB on Linux, bytes on macOS)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak if sys.platform == "darwin" else peak * 1024
 
 
 def available_memory_bytes() -> int | None:

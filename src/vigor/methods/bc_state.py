@@ -44,6 +44,8 @@ from vigor.methods.state_action import (
     envs,
     evaluate_splits_closed_loop,
     imitation_logger,
+    mlp_parameters,
+    state_action_bytes,
 )
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything
@@ -93,6 +95,14 @@ class StateBC(Method):
                 f"bc.noisy_replays={config.bc.noisy_replays} with bc.noise_std=0: replays without noise"
             )
         env_options(config.env, task)
+
+    def memory_bytes(self) -> int:
+        bc, task, data = self.config.bc, self.task, self.data
+        demos = data.expert_trajectories.shape[0] * data.expert_trajectories.shape[1]
+        inputs = task.num_steps * task.num_features + task.promp.num_dof + 2
+        heads = bc.num_components * (2 * task.promp.num_dof + 1)
+        parameters = mlp_parameters(inputs, bc.layers, bc.width, heads)
+        return state_action_bytes(task, demos, (bc.noisy_replays + 1) * task.num_steps, parameters)
 
     def setup(self) -> None:
         config, bc = self.config, self.config.bc

@@ -35,7 +35,7 @@ from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits,
 from vigor.plots import plot_learning_curves, plot_policy_paths
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
-from vigor.runtime import PhaseTimer, stop_at_safe_points, stop_requested
+from vigor.runtime import PhaseTimer, peak_resident_bytes, stop_at_safe_points, stop_requested
 from vigor.tasks import task_spec
 from vigor.tasks.base import Task
 
@@ -202,16 +202,26 @@ def check_checkpoint(run: RunDirectory, config: Config, checkpoint: dict[str, An
 
 
 def train(
-    method: Method, run: RunDirectory, resume: bool = False, progress: ProgressCallback | None = None
+    method: Method,
+    run: RunDirectory,
+    resume: bool = False,
+    progress: ProgressCallback | None = None,
+    memory_limit: int | None = None,
 ) -> dict[str, Any]:
     """Run ``method`` to the end in ``run`` (module docstring); returns the summary. Holds the run's lock;
-    SIGTERM and SIGINT end it at the next safe point with :class:`~vigor.errors.RunInterrupted`."""
+    SIGTERM and SIGINT end it at the next safe point with :class:`~vigor.errors.RunInterrupted`; a peak
+    resident memory above ``memory_limit`` bytes ends it after the iteration's checkpoint with a
+    ``UserError``."""
     with run.lock(), stop_at_safe_points():
-        return _train(method, run, resume, progress)
+        return _train(method, run, resume, progress, memory_limit)
 
 
 def _train(
-    method: Method, run: RunDirectory, resume: bool, progress: ProgressCallback | None
+    method: Method,
+    run: RunDirectory,
+    resume: bool,
+    progress: ProgressCallback | None,
+    memory_limit: int | None,
 ) -> dict[str, Any]:
     config = method.config
     method.setup()
@@ -265,6 +275,8 @@ def _train(
             progress(*method.progress(iteration), row)
         if stop_requested() and not method.finished(iteration):
             raise interrupted(run, f"after iteration {iteration - 1}")
+        if memory_limit is not None and (peak := peak_resident_bytes()) > memory_limit:
+            raise over_memory(run, iteration - 1, peak, memory_limit)
     if splits is None:  # resumed after the last iteration had already run
         _, splits = method.evaluate(iteration - 1)
     # a method's own loop length (BC's epochs, GAIL's rounds) is not config.iterations, which it ignores
@@ -276,6 +288,15 @@ def _train(
     run.write_summary(summary)
     write_plots(run, config, method.task, method.data, splits)
     return summary
+
+
+def over_memory(run: RunDirectory, iteration: int, peak: int, limit: int) -> UserError:
+    """The error of a run whose peak memory passed its limit (its checkpoint is written)."""
+    return UserError(
+        f"{run.path}: used {peak / 2**30:.2f} GiB by iteration {iteration}, more than the "
+        f"{limit / 2**30:.2f} GiB it may use (--max-memory); checkpoint written; {run.resume_hint()} "
+        "--max-memory GIB"
+    )
 
 
 def interrupted(run: RunDirectory, where: str) -> RunInterrupted:

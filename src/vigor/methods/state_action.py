@@ -154,6 +154,26 @@ def evaluate_splits_closed_loop(
     return row, splits
 
 
+#: Resident memory of the libraries a state-action method loads at setup, after the estimate is taken
+#: (gymnasium, Stable-Baselines3, imitation: 137 MiB measured on Linux with torch 2.13), rounded up.
+LIBRARY_BYTES = 160 << 20
+
+
+def state_action_bytes(task: Task, demos: int, transitions_per_demo: int, parameters: int) -> int:
+    """Estimated working memory of a state-action method: its libraries, the networks' ``parameters``
+    with their gradients and Adam's two moments (float32, 4 copies), and the transitions (float32
+    observations of ``T x F`` descriptors and actions, twice: imitation's arrays and torch's copy)."""
+    observation = task.num_steps * task.num_features + task.promp.num_dof + 2
+    transitions = demos * transitions_per_demo * (observation + task.promp.num_dof) * 4 * 2
+    return LIBRARY_BYTES + 4 * 4 * parameters + transitions
+
+
+def mlp_parameters(inputs: int, layers: int, width: int, outputs: int) -> int:
+    """Weights and biases of an MLP of ``layers`` hidden layers of ``width``."""
+    sizes = [inputs, *([width] * layers), outputs]
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+
 def imitation_logger(folder: Path | None) -> Any:
     """imitation's logger writing CSV into ``folder`` (None: writes nothing; imitation's own default is a
     folder in the system's temp directory)."""

@@ -119,8 +119,17 @@ class Vigor(Method):
     def memory_bytes(self) -> int:
         config, task = self.config, self.task
         expert = len(self.data.train_contexts) * self.data.expert_trajectories.shape[1]
-        learner = config.discriminator.num_discriminators * expert * task.num_steps * task.num_features * 4
-        return policy_update_bytes(config, task, len(self.data.contexts)) + 2 * learner
+        disc = config.discriminator
+        learner = disc.num_discriminators * expert * task.num_steps * task.num_features * 4
+        # the networks' activations over a chunk of samples ([members, chunk, channels, T] float32), one per
+        # layer plus the input and output and the autograd copies: 5 tensors at 2 layers, measured
+        # (benchmarks/memory_estimate.py)
+        activations = disc.num_discriminators * disc.chunk_size * disc.channels * task.num_steps * 4
+        return (
+            policy_update_bytes(config, task, len(self.data.contexts))
+            + 2 * learner
+            + (disc.layers + 3) * activations
+        )
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         return vigor_iteration(self.state, self.task, self.expert, self.contexts, self.config, timer)
