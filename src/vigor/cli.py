@@ -371,7 +371,8 @@ def sweep(
 ) -> None:
     """Run a sweep (tasks x methods x seeds x variants): skip done runs, resume killed ones, record failures.
 
-    `vigor sweep status SPEC` prints every run's state: done, running, resumable, failed, stale, pending.
+    `vigor sweep status SPEC` prints every run's state: done, running, resumable, failed, damaged, stale,
+    pending.
     """
     from vigor.experiments import sweep as sweeps
     from vigor.experiments.spec import load_spec, select_runs
@@ -392,11 +393,11 @@ def sweep(
     if jobs is not None and jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
     loaded = select_runs(load_spec(spec, out), only)
-    todo = sweeps.todo(loaded)
+    states = sweeps.states(loaded)
+    todo = sweeps.todo(loaded, states)
     console.print(f"{loaded.name}: {len(loaded.runs)} runs, {len(todo)} to do, output {loaded.out}")
-    if dry_run:
-        for run in todo:
-            console.print(f"  {run.id}  ({sweeps.run_state(loaded.out, run)})")
+    if dry_run:  # one write: a console.print per run takes seconds for thousands of runs
+        print("".join(f"  {run.id}  ({states[run.id]})\n" for run in todo), end="", file=sys.stderr)
         return
     if launcher == "slurm":
         from vigor.experiments import slurm
@@ -435,7 +436,12 @@ def reproduce(
     ] = None,
 ) -> None:
     """Draw one of the paper's figures from a sweep's runs (PNG, and its numbers as CSV)."""
-    from vigor.experiments import figures
+    if sweep_dir is not None and not sweep_dir.is_dir():  # a typo would otherwise draw an empty figure
+        problem = "is not a folder" if sweep_dir.exists() else "no such folder"
+        raise UserError(f"--sweep-dir {sweep_dir}: {problem} (the output root of a sweep)")
+    if out is not None and out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is not a folder (where the PNG and CSV go)")
+    from vigor.experiments import figures  # matplotlib and the methods: after the checks of the arguments
 
     drawn = figures.reproduce(figure, sweep_dir, out)
     console.print(f"figure: {drawn.png}\nnumbers: {drawn.csv}")
@@ -444,27 +450,22 @@ def reproduce(
 
 
 def _sweep_status(spec: SweepSpec) -> None:
-    from vigor.experiments import sweep as sweeps
-    from vigor.runs import RunDirectory
+    """Print every run's state, test success and note: a table, or plain columns for a sweep of more than
+    ``sweeps.TABLE_ROWS`` runs (rich measures every cell: 4 s for 10,000 runs)."""
+    from rich.text import Text
 
-    states = sweeps.states(spec)
-    counts = {state: sum(value == state for value in states.values()) for state in sweeps.STATES}
-    table = Table(title=f"{spec.name}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n))
-    for column in ("run", "state", "test success", "note"):
-        table.add_column(column)
-    for run in spec.runs:
-        state, note, success = states[run.id], "", "-"
-        if state == "done":
-            success = f"{RunDirectory(run.directory).read_summary()['test']['success_rate']:.3f}"
-        elif state == "failed":
-            record = sweeps.read_failure(spec.out, run) or {}
-            note = str(record.get("error", "")).splitlines()[0][:100] if record.get("error") else ""
-        elif state in ("resumable", "running"):
-            rows = (
-                RunDirectory(run.directory).read_rows() if (run.directory / "metrics.csv").is_file() else []
-            )
-            note = f"{len(rows)} iterations logged"
-        table.add_row(run.id, state, success, note)
+    from vigor.experiments import sweep as sweeps
+
+    reports = sweeps.reports(spec)
+    counts = {state: sum(r.state == state for r in reports.values()) for state in sweeps.STATES}
+    title = f"{spec.name}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n)
+    rows = [[printable(cell) for cell in sweeps.status_row(spec, run, reports[run.id])] for run in spec.runs]
+    if len(rows) > sweeps.TABLE_ROWS:
+        print(title, sweeps.columns(["run", "state", "test success", "note"], rows), sep="\n")
+        return
+    table = Table("run", "state", "test success", "note", title=title)
+    for row in rows:
+        table.add_row(*(Text(cell) for cell in row))  # Text: a note's brackets are no markup
     Console(width=None if sys.stdout.isatty() else 160).print(table)
 
 

@@ -138,7 +138,9 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
             for key, mode in _modes(done, runs, split, metric):
                 labels.append(LABELS.get(method, method) + (f"\n{mode}" if mode else ""))
                 values = [
-                    done[run.id][split][key] for run in runs if key in done.get(run.id, {}).get(split, {})
+                    _number(done[run.id][split][key])
+                    for run in runs
+                    if key in done.get(run.id, {}).get(split, {})
                 ]
                 row = _method_bar(ax, len(labels) - 1, values, runs, done, method, mode == "sampled")
                 rows.append({"task": task, "method": method, "split": split, "metric": key, **row})
@@ -152,6 +154,12 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
         title += "\nstate-action methods: mean-action and sampled-action (hatched) episodes side by side"
     _finish(fig, figure, title)
     _write_csv(figure, rows)
+
+
+def _number(value: float | None) -> float:
+    """A metric of a ``summary.json``: ``null`` where the run's value was not finite (``non_finite``),
+    drawn and written as NaN (a mean over it is NaN: the figure shows the run diverged, never drops it)."""
+    return float("nan") if value is None else value
 
 
 def _method_bar(
@@ -194,7 +202,7 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
     rows = []
     labels = []
     for x, ((task, method, variant), runs) in enumerate(groups.items()):
-        ranked = [sorted(done[run.id]["test"]["success_rate_per_component"], reverse=True)
+        ranked = [sorted(map(_number, done[run.id]["test"]["success_rate_per_component"]), reverse=True)
                   for run in runs if run.id in done]  # fmt: skip
         labels.append(variant)
         colour = METHOD_COLOURS.get(method, ABLATION_GREY) if variant == "default" else ABLATION_GREY

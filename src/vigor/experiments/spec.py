@@ -16,12 +16,21 @@ A spec file::
           default: []
           raw: [data.demonstrations=raw]
 
+The schema, checked before anything else happens (each problem one line naming the spec file and the
+field): names (the sweep's, the tasks', methods' and variants') are 1-100 letters, digits, ``_``, ``.``
+and ``-``, starting with a letter or digit (they become folder names); ``out`` and the dataset files are
+non-empty paths; seeds are whole numbers from 0 to 2^32 - 1; ``set`` and the variants' values are lists of
+``key=value`` strings; a ``demos`` mapping names tasks of its grid only. A spec of more than
+:data:`MAX_RUNS` runs (the grids' products, counted before any run is made) is refused.
+
 A run's directory is ``OUT/<task>/<method>/<variant>/seed<seed>``: its coordinates, so the same spec always
-names the same directories. Every run's config resolves (:func:`vigor.runner.resolve_config`) when the spec
-loads, so a bad key or value fails before anything starts, naming the spec file. A spec that is only read
+names the same directories. The runs that differ in their seed alone form a :class:`RunGroup`, whose config
+resolves (:func:`vigor.runner.resolve_config`) once: the seed is the last layer of a resolution and no
+check depends on it, so a run's config is its group's with its seed. ``load_spec`` resolves every group, so
+a bad key or value fails before anything starts, naming the spec file; a spec that is only read
 (``load_spec(..., resolve=False)``: ``vigor sweep status``) checks its structure and names alone, and a
-run's config resolves when it is first asked for: resolving imports the methods and tasks (torch and
-more), which the runs' states mostly do not need.
+group resolves when one of its runs' configs is first asked for: resolving imports the methods and tasks
+(torch and more), which the runs' states mostly do not need.
 """
 
 from __future__ import annotations
@@ -38,7 +47,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from vigor import names
-from vigor.config import parse_set, read_yaml
+from vigor.config import parse_set, quote, read_yaml
 from vigor.errors import UserError
 
 if TYPE_CHECKING:
@@ -52,7 +61,51 @@ SLURM_KEYS = {
     "cpus_per_task": int,
     "array_parallelism": int,
 }
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+#: The most runs a spec may hold (the sum of its grids' products). A sweep of more is a mistake more often
+#: than a plan (a seed range with a typo: ``to: 40000``), and the runs are kept in memory while it is read.
+MAX_RUNS = 100_000
+#: The seeds a run may have (``Config.seed``).
+MAX_SEED = 2**32 - 1
+#: The keys of a spec and of one of its grids.
+SPEC_KEYS = ("name", "description", "out", "set", "slurm", "grids")
+GRID_KEYS = ("tasks", "methods", "seeds", "demos", "variants", "set")
+#: A name (of a sweep, task, method or variant): it becomes a folder name, so no separators, no control
+#: characters, no leading dot (matched in full: ``$`` would let a trailing newline through).
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+@dataclass(eq=False)
+class RunGroup:
+    """The runs of a spec that differ in their seed alone; their config resolves once, for all of them.
+
+    Attributes:
+        task, method, demos, overrides: what every run of the group shares.
+        label: ``task/method/variant`` of its first run (errors name it).
+        config_texts: texts of run directories' ``config.yaml`` (the seed line masked) that were checked to
+            hold this group's config (:func:`vigor.experiments.sweep.same_config` fills it).
+    """
+
+    task: str
+    method: str
+    demos: str
+    overrides: tuple[str, ...]
+    label: str
+    config_texts: set[bytes] = field(default_factory=set)
+
+    def config(self, seed: int) -> Config:
+        """The resolved config of the group's run of ``seed`` (the packaged config of its method, then
+        its overrides)."""
+        from vigor.runner import resolve_config  # the methods and tasks: only when a config is needed
+
+        demos = {"demos": self.demos} if self.demos != "builtin" else None
+        return resolve_config(self.task, self.method, overrides=list(self.overrides), seed=seed, data=demos)
+
+    @cached_property
+    def values(self) -> dict[str, Any]:
+        """The resolved config as plain values (of seed 0), resolved once: the packaged files and the spec
+        do not change while a sweep runs. Shared by the group's runs: never modify it."""
+        return self.config(0).to_dict()
 
 
 @dataclass(frozen=True)
@@ -64,6 +117,7 @@ class SweepRun:
         demos: ``builtin`` or a dataset file.
         overrides: the ``--set`` overrides (the spec's, then the variant's).
         directory: the run directory.
+        group: the runs it shares its config with (None: it resolves its own).
     """
 
     task: str
@@ -73,6 +127,7 @@ class SweepRun:
     demos: str
     overrides: tuple[str, ...]
     directory: Path
+    group: RunGroup | None = field(default=None, compare=False, repr=False)
 
     @property
     def id(self) -> str:
@@ -81,18 +136,16 @@ class SweepRun:
 
     def config(self) -> Config:
         """The run's resolved config (the packaged config of its method, then its overrides)."""
-        from vigor.runner import resolve_config  # the methods and tasks: only when a config is needed
-
-        demos = {"demos": self.demos} if self.demos != "builtin" else None
-        return resolve_config(
-            self.task, self.method, overrides=list(self.overrides), seed=self.seed, data=demos
-        )
+        group = self.group or RunGroup(self.task, self.method, self.demos, self.overrides, self.id)
+        return group.config(self.seed)
 
     @cached_property
     def resolved_values(self) -> dict[str, Any]:
-        """The resolved config as plain values, resolved once (what a run directory's config is compared
-        with; the spec's and the packaged files do not change while a sweep runs)."""
-        return self.config().to_dict()
+        """The resolved config as plain values (what a run directory's config is compared with): its
+        group's, resolved once for all its seeds, with its seed."""
+        if self.group is None:
+            return self.config().to_dict()
+        return {**self.group.values, "seed": self.seed}
 
 
 @dataclass
@@ -105,6 +158,31 @@ class SweepSpec:
     runs: list[SweepRun]
     slurm: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """One checked grid of a spec (module docstring).
+
+    Attributes:
+        tasks, methods: names, in the spec's order.
+        seeds: distinct seeds (a ``range`` for ``{from, to}``: never a list of its members).
+        demos: task -> ``builtin`` or an absolute dataset path.
+        overrides: the spec's and the grid's ``set``.
+        variants: variant name -> its overrides.
+    """
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: Sequence[int]
+    demos: dict[str, str]
+    overrides: tuple[str, ...]
+    variants: dict[str, tuple[str, ...]]
+
+    @property
+    def size(self) -> int:
+        """How many runs the grid holds."""
+        return len(self.tasks) * len(self.methods) * len(self.variants) * len(self.seeds)
 
 
 def select_runs(spec: SweepSpec, patterns: Sequence[str] | None) -> SweepSpec:
@@ -141,34 +219,92 @@ def spec_file(name_or_path: str | Path) -> Path:
 
 def load_spec(name_or_path: str | Path, out: Path | str | None = None, resolve: bool = True) -> SweepSpec:
     """The spec of a file or shipped name (module docstring); ``out`` replaces its output root. With
-    ``resolve`` every run's config resolves now (a bad value is an error naming the file); without, the
-    tasks and methods are checked by name only (the built-in and installed ones, :mod:`vigor.names`: a task
-    registered at run time with :func:`vigor.tasks.register_task` is unknown to that check)."""
+    ``resolve`` every run's config resolves now (one resolution per :class:`RunGroup`; a bad value is an
+    error naming the file); without, the tasks and methods are checked by name only (the built-in and
+    installed ones, :mod:`vigor.names`: a task registered at run time with
+    :func:`vigor.tasks.register_task` is unknown to that check). ``UserError`` for anything outside the
+    schema (module docstring), and for more than :data:`MAX_RUNS` runs before any run is made."""
     file = spec_file(name_or_path)
     values = read_yaml(file)
     where = str(file)
-    unknown = set(values) - {"name", "description", "out", "set", "slurm", "grids"}
-    if unknown:
-        raise UserError(
-            f"{where}: unknown key {sorted(unknown)[0]!r} (name, description, out, set, slurm, grids)"
-        )
-    name = _text(values.get("name", file.stem), f"{where}: name")
-    root = Path(out if out is not None else str(values.get("out", f"sweeps/{name}"))).expanduser()
+    _known_keys(values, SPEC_KEYS, where)
+    name = _name(values.get("name", file.stem), f"{where}: name")
+    description = values.get("description", "")
+    if not isinstance(description, str):
+        raise UserError(f"{where}: description: expected text, got {quote(description)}")
+    spec_out = _path(values.get("out", f"sweeps/{name}"), f"{where}: out")  # checked even when replaced
+    root = _expand_user(Path(out) if out is not None else Path(spec_out), f"{where}: out")
     common = _overrides(values.get("set", []), f"{where}: set")
-    grids = values.get("grids")
-    if not isinstance(grids, list) or not grids:
-        raise UserError(f"{where}: grids must be a non-empty list of grids")
-    runs: dict[Path, SweepRun] = {}
-    for number, grid in enumerate(grids):
-        for run in _grid_runs(grid, f"{where}: grids[{number}]", file.parent, root, common, resolve):
-            runs.setdefault(run.directory, run)  # a run in two grids runs once
-    for run in runs.values() if resolve else ():
-        try:
-            run.resolved_values  # noqa: B018 - resolves (and checks) every run's config once
-        except UserError as error:
-            raise UserError(f"{where}: {run.id}: {error}") from None
     slurm = parse_slurm(values.get("slurm", {}) or {}, f"{where}: slurm")
-    return SweepSpec(name, file, root, list(runs.values()), slurm, str(values.get("description", "")))
+    listed = values.get("grids")
+    if not isinstance(listed, list) or not listed:
+        raise UserError(f"{where}: grids: expected a non-empty list of grids")
+    grids = [
+        parse_grid(grid, f"{where}: grids[{number}]", file.parent, common, check_names=not resolve)
+        for number, grid in enumerate(listed)
+    ]
+    total = sum(grid.size for grid in grids)
+    if total > MAX_RUNS:
+        raise UserError(
+            f"{where}: {total} runs, more than the {MAX_RUNS} a sweep may hold; split it into several specs"
+        )
+    runs, groups = expand(grids, root)
+    for group in groups if resolve else ():
+        try:
+            group.values  # noqa: B018 - resolves (and checks) the config of the group's runs once
+        except UserError as error:
+            raise UserError(f"{where}: {group.label}: {error}") from None
+    return SweepSpec(name, file, root, runs, slurm, description)
+
+
+def expand(grids: Sequence[Grid], root: Path) -> tuple[list[SweepRun], list[RunGroup]]:
+    """The runs of ``grids`` under ``root`` (a run in two grids once, as the first defines it) and their
+    groups. Nothing is resolved: a run is its coordinates and a reference to its group."""
+    runs: dict[str, SweepRun] = {}
+    groups: dict[tuple[str, str, str, tuple[str, ...]], RunGroup] = {}
+    for grid in grids:
+        for task in grid.tasks:
+            for method in grid.methods:
+                for variant, extra in grid.variants.items():
+                    key = (task, method, grid.demos[task], (*grid.overrides, *extra))
+                    group = groups.get(key)
+                    if group is None:
+                        group = groups[key] = RunGroup(*key, label=f"{task}/{method}/{variant}")
+                    folder = root / task / method / variant  # one path per group, not per run
+                    for seed in grid.seeds:
+                        run = SweepRun(
+                            task, method, variant, seed, key[2], key[3], folder / f"seed{seed}", group
+                        )
+                        runs.setdefault(run.id, run)
+    return list(runs.values()), list(groups.values())
+
+
+def parse_grid(grid: Any, where: str, base: Path, common: Sequence[str], check_names: bool = True) -> Grid:
+    """One grid of a spec, checked (module docstring); dataset paths relative to ``base``. With
+    ``check_names`` the tasks and methods must be known by name (without: resolving checks them)."""
+    if not isinstance(grid, dict):
+        raise UserError(f"{where}: expected a mapping with tasks, methods, seeds (demos, variants, set)")
+    _known_keys(grid, GRID_KEYS, where)
+    tasks = tuple(
+        dict.fromkeys(_name(t, f"{where}: tasks") for t in _list(grid.get("tasks"), f"{where}: tasks"))
+    )
+    methods = tuple(
+        dict.fromkeys(_name(m, f"{where}: methods") for m in _list(grid.get("methods"), f"{where}: methods"))
+    )
+    if check_names:  # resolving checks them against the registries, which hold the tasks themselves
+        _known(tasks, _task_names(), f"{where}: tasks", "task")
+        _known(methods, names.METHODS, f"{where}: methods", "method")
+    overrides = (*common, *_overrides(grid.get("set", []), f"{where}: set"))
+    variants = grid.get("variants", {"default": []})
+    if not isinstance(variants, dict) or not variants:
+        raise UserError(f"{where}: variants: expected a mapping of names to lists of key=value overrides")
+    checked = {}
+    for variant, values in variants.items():
+        variant = _name(variant, f"{where}: variants")
+        checked[variant] = tuple(_overrides(values, f"{where}: variants.{variant}"))
+    seeds = _seeds(grid.get("seeds", [0]), f"{where}: seeds")
+    return Grid(tasks, methods, seeds, _demos(grid.get("demos", "builtin"), tasks, base, f"{where}: demos"),
+                overrides, checked)  # fmt: skip
 
 
 def parse_slurm(values: Any, where: str) -> dict[str, Any]:
@@ -177,62 +313,45 @@ def parse_slurm(values: Any, where: str) -> dict[str, Any]:
         raise UserError(f"{where}: must be a mapping of {', '.join(SLURM_KEYS)}")
     checked: dict[str, Any] = {}
     for key, value in values.items():
-        kind = SLURM_KEYS.get(key)
+        kind = SLURM_KEYS.get(key) if isinstance(key, str) else None
         if kind is None:
-            raise UserError(f"{where}: unknown key {key!r} ({', '.join(SLURM_KEYS)})")
+            raise UserError(f"{where}: unknown key {quote(key)} ({', '.join(SLURM_KEYS)})")
         if value is None:
             continue
         if kind is int and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
-            raise UserError(f"{where}.{key}: expected a positive integer, got {value!r}")
-        checked[key] = kind(value)
+            raise UserError(f"{where}.{key}: expected a positive integer, got {quote(value)}")
+        if kind is str and (not isinstance(value, str) or not value or _CONTROL.search(value)):
+            raise UserError(f"{where}.{key}: expected a name, got {quote(value)}")
+        checked[key] = value
     return checked
 
 
-def _grid_runs(
-    grid: Any, where: str, base: Path, root: Path, common: list[str], resolve: bool
-) -> list[SweepRun]:
-    if not isinstance(grid, dict):
-        raise UserError(f"{where}: must be a mapping with tasks, methods, seeds (demos, variants)")
-    unknown = set(grid) - {"tasks", "methods", "seeds", "demos", "variants", "set"}
+def _known_keys(values: dict[Any, Any], keys: Sequence[str], where: str) -> None:
+    unknown = [key for key in values if key not in keys]
     if unknown:
-        raise UserError(
-            f"{where}: unknown key {sorted(unknown)[0]!r} (tasks, methods, seeds, demos, variants, set)"
-        )
-    common = [*common, *_overrides(grid.get("set", []), f"{where}: set")]
-    tasks = [_text(t, f"{where}: tasks") for t in _list(grid.get("tasks"), f"{where}: tasks")]
-    methods = [_text(m, f"{where}: methods") for m in _list(grid.get("methods"), f"{where}: methods")]
-    if not resolve:  # resolving checks them against the registries, which hold the tasks themselves
-        _known(tasks, _task_names(), f"{where}: tasks", "task")
-        _known(methods, names.METHODS, f"{where}: methods", "method")
-    seeds = _seeds(grid.get("seeds", [0]), f"{where}: seeds")
-    variants = grid.get("variants", {"default": []})
-    if not isinstance(variants, dict) or not variants:
-        raise UserError(f"{where}: variants must map names to lists of key=value overrides")
-    demos = grid.get("demos", "builtin")
-    runs = []
-    for task in tasks:
-        task_demos = _demos(demos, task, base, f"{where}: demos")
-        for method in methods:
-            for variant, overrides in variants.items():
-                variant = _text(variant, f"{where}: variants")
-                extra = _overrides(overrides, f"{where}: variants.{variant}")
-                for seed in seeds:
-                    directory = root / task / method / variant / f"seed{seed}"
-                    runs.append(
-                        SweepRun(task, method, variant, seed, task_demos, (*common, *extra), directory)
-                    )
-    return runs
+        raise UserError(f"{where}: unknown key {quote(unknown[0])} ({', '.join(keys)})")
 
 
-def _demos(demos: Any, task: str, base: Path, where: str) -> str:
+def _demos(demos: Any, tasks: Sequence[str], base: Path, where: str) -> dict[str, str]:
+    """Each task's ``builtin`` or absolute dataset path, from one value or a mapping task -> value."""
     if isinstance(demos, dict):
-        demos = demos.get(task, "builtin")
-    if not isinstance(demos, str) or not demos:
-        raise UserError(f"{where}: expected 'builtin', a dataset file or a mapping task -> either")
-    if demos == "builtin":
-        return demos
-    path = Path(demos).expanduser()
-    return str(path if path.is_absolute() else (base / path).resolve())
+        for task in demos:
+            if task not in tasks:
+                raise UserError(f"{where}: {quote(task)} is no task of this grid ({', '.join(tasks)})")
+        given = {task: demos.get(task, "builtin") for task in tasks}
+    else:
+        given = dict.fromkeys(tasks, demos)
+    checked = {}
+    for task, value in given.items():
+        place = f"{where}.{task}" if isinstance(demos, dict) else where
+        if value == "builtin":
+            checked[task] = value
+            continue
+        path = _expand_user(
+            Path(_path(value, place, "'builtin', a dataset file or a mapping task -> either")), place
+        )
+        checked[task] = str(path if path.is_absolute() else (base / path).resolve())
+    return checked
 
 
 def _task_names() -> tuple[str, ...]:
@@ -241,24 +360,37 @@ def _task_names() -> tuple[str, ...]:
     return tuple(dict.fromkeys((*names.BUILTIN_TASKS, *installed)))
 
 
-def _known(given: list[str], known: Sequence[str], where: str, kind: str) -> None:
+def _known(given: Sequence[str], known: Sequence[str], where: str, kind: str) -> None:
     for name in given:
         if name not in known:
             raise UserError(f"{where}: unknown {kind} {name!r}; choose from {sorted(known)}")
 
 
-def _seeds(value: Any, where: str) -> list[int]:
-    if isinstance(value, dict) and set(value) == {"from", "to"}:
-        value = list(range(int(value["from"]), int(value["to"]) + 1))
-    seeds = _list(value, where)
-    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-        raise UserError(f"{where}: expected non-negative integers or {{from: A, to: B}}")
-    return list(dict.fromkeys(seeds))
+def _seeds(value: Any, where: str) -> Sequence[int]:
+    """Distinct seeds: a list (or one seed), or ``{from: A, to: B}`` as a ``range`` (however wide, it holds
+    no list: the run count is checked before any run is made)."""
+    if isinstance(value, dict):
+        if set(value) != {"from", "to"}:
+            raise UserError(
+                f"{where}: expected a list of seeds or {{from: A, to: B}}, got keys {quote(list(value))}"
+            )
+        start, stop = _seed(value["from"], f"{where}.from"), _seed(value["to"], f"{where}.to")
+        if stop < start:
+            raise UserError(f"{where}: from {start} is above to {stop}")
+        return range(start, stop + 1)
+    return tuple(dict.fromkeys(_seed(seed, where) for seed in _list(value, where)))
+
+
+def _seed(value: Any, where: str) -> int:
+    # a float is refused even when whole (2.0): int() would truncate 1.5 silently
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_SEED:
+        raise UserError(f"{where}: expected a whole number from 0 to {MAX_SEED}, got {quote(value)}")
+    return value
 
 
 def _overrides(value: Any, where: str) -> list[str]:
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise UserError(f"{where}: expected a list of key=value strings")
+        raise UserError(f"{where}: expected a list of key=value strings, got {quote(value)}")
     parse_set(value)  # one line naming the bad assignment
     return list(value)
 
@@ -267,11 +399,29 @@ def _list(value: Any, where: str) -> list[Any]:
     if isinstance(value, (str, int)) and not isinstance(value, bool):
         value = [value]
     if not isinstance(value, list) or not value:
-        raise UserError(f"{where}: expected a non-empty list")
+        raise UserError(f"{where}: expected a non-empty list, got {quote(value)}")
     return value
 
 
-def _text(value: Any, where: str) -> str:
-    if not isinstance(value, str) or not _NAME.match(value):
-        raise UserError(f"{where}: expected a name of letters, digits, '_', '.', '-', got {value!r}")
+def _name(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        raise UserError(
+            f"{where}: expected a name of 1-100 letters, digits, '_', '.', '-' (starting with a letter or "
+            f"digit), got {quote(value)}"
+        )
     return value
+
+
+def _path(value: Any, where: str, expected: str = "a folder path") -> str:
+    """A path given in a spec: non-empty text without control characters (``~`` and ``null`` are YAML's
+    None, a list is no path, and an empty path would be the working directory)."""
+    if not isinstance(value, str) or not value.strip() or _CONTROL.search(value):
+        raise UserError(f"{where}: expected {expected}, got {quote(value)}")
+    return value
+
+
+def _expand_user(path: Path, where: str) -> Path:
+    try:
+        return path.expanduser()
+    except RuntimeError:  # ~name of no user
+        raise UserError(f"{where}: {quote(str(path))}: no such user's home folder") from None
