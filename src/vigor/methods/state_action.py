@@ -161,11 +161,13 @@ LIBRARY_BYTES = 160 << 20
 
 def state_action_bytes(task: Task, demos: int, transitions_per_demo: int, parameters: int) -> int:
     """Estimated working memory of a state-action method: its libraries, the networks' ``parameters``
-    with their gradients and Adam's two moments (float32, 4 copies), and the transitions (float32
-    observations of ``T x F`` descriptors and actions, twice: imitation's arrays and torch's copy)."""
+    with their gradients and Adam's two moments (float32, 4 copies) and, while a checkpoint is written,
+    two serialised copies of parameters and moments (torch's buffer and the framed file content), and
+    the transitions (float32 observations of ``T x F`` descriptors and actions, twice: imitation's arrays
+    and torch's copy). Measured against peaks in benchmarks/memory_estimate.py."""
     observation = task.num_steps * task.num_features + task.promp.num_dof + 2
     transitions = demos * transitions_per_demo * (observation + task.promp.num_dof) * 4 * 2
-    return LIBRARY_BYTES + 4 * 4 * parameters + transitions
+    return LIBRARY_BYTES + (4 + 2 * 3) * 4 * parameters + transitions
 
 
 def mlp_parameters(inputs: int, layers: int, width: int, outputs: int) -> int:
