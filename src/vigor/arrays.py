@@ -101,7 +101,7 @@ def _read_npz(
             try:
                 label = f"{key} " if name_members else ""
                 with archive.open(info) as member:
-                    nbytes = _check_header(member, info.file_size, label, where, patterns.get(key))
+                    nbytes = _check_header(member, info.file_size, label, where, patterns.get(key), cap)
                 total += nbytes
                 if total > cap:
                     raise UserError(_too_large(where, f"its arrays need {total} bytes together", cap))
@@ -137,7 +137,7 @@ def read_single_array(path: Path, where: str, pattern: Pattern | None = None) ->
     try:
         with open(path, "rb") as handle:
             size = os.fstat(handle.fileno()).st_size
-            _check_header(handle, size, "", where, pattern)
+            _check_header(handle, size, "", where, pattern, max_bytes())
             handle.seek(0)
             return _read_member(handle, "", where)
     except UserError:
@@ -168,7 +168,7 @@ def _too_large(where: str, need: str, cap: int) -> str:
 
 
 def _check_header(
-    stream: IO[bytes], declared_size: int, label: str, where: str, pattern: Pattern | None
+    stream: IO[bytes], declared_size: int, label: str, where: str, pattern: Pattern | None, cap: int
 ) -> int:
     """Parse and check the ``.npy`` header at the stream's position (``label``: the member's name and a
     space, or empty for a file of one array); the array's bytes."""
@@ -196,7 +196,6 @@ def _check_header(
     if count == 0:
         raise UserError(f"{where}: {label}is empty (shape {list(shape)})")
     nbytes = count * dtype.itemsize
-    cap = max_bytes()
     if nbytes > cap:
         raise UserError(_too_large(where, f"{label}claims shape {list(shape)} ({nbytes} bytes)", cap))
     if nbytes > declared_size:

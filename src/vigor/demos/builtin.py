@@ -46,10 +46,10 @@ def check_generated_counts(
     # float64 trajectories [.., T, dof] and descriptors [.., T, F] of every demonstration, ProMP weights
     per_demo = task.num_steps * (task.promp.num_dof + task.num_features) + task.promp.num_params
     need = 8 * (demo_contexts * demos * per_demo + contexts * task.context_dim)
-    if need > max_bytes():
+    if need > (cap := max_bytes()):
         raise UserError(
             f"--demo-contexts {demo_contexts} x --demos {demos}: the dataset would need {need} bytes, more "
-            f"than the {max_bytes()} a dataset file may hold ({MAX_BYTES_VARIABLE})"
+            f"than the {cap} a dataset file may hold ({MAX_BYTES_VARIABLE})"
         )
 
 

@@ -170,11 +170,6 @@ def load_dataset(
     missing = [key for key in _REQUIRED_KEYS if key not in raw]
     if missing:
         raise UserError(f"{where}: missing key {missing[0]!r}")
-    unknown = sorted(set(raw) - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
-    if unknown:
-        known = ", ".join(_REQUIRED_KEYS + _OPTIONAL_KEYS)
-        raise UserError(f"{where}: unknown key {unknown[0]!r} (a dataset has {known})")
-
     # The version first: a newer layout may differ in any other key.
     version = raw["format_version"]
     if version.ndim != 0 or version.dtype.kind not in "iu":
