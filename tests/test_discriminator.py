@@ -296,6 +296,27 @@ def test_reward_is_the_member_mean_of_summed_logits_in_eval_mode() -> None:
         ensemble.reward(torch.randn(4, T + 1, F_))
 
 
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"architecture": "mlp"},
+        {"batch_norm": True},
+        {"kernel_size": 3, "layers": 3, "channels": 8},
+        {"kernel_size": 7, "num_discriminators": 1},
+    ],
+)
+def test_member_by_member_float32_reward_is_the_batched_forward(changes) -> None:
+    """The float32 reward pass runs each member's layers as its own convolutions and the head as one
+    step-summed matrix-vector product; it must equal the grouped forward pass of the trained network
+    (batch norm statistics and all) summed over steps and averaged over members."""
+    ensemble = _cpu(_config(reward_precision="float32", chunk_size=16, **changes))
+    ensemble.fit(*_easy_data(ensemble.num_members))
+    x = torch.randn(50, T, F_)
+    with torch.no_grad():
+        direct = ensemble.network(x).double().sum(-1).mean(0)
+    torch.testing.assert_close(ensemble.reward(x), direct, rtol=2e-6, atol=1e-5)
+
+
 def test_numpy_state_of_dropout_masks_survives_weights_only_loading() -> None:
     ensemble = _cpu(_config(num_discriminators=1))
     state = ensemble.dropout_masks.get_state()

@@ -112,7 +112,7 @@ def test_reward_precision_option(precision):
 def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monkeypatch, native):
     """Both branches of the capability check, on any CPU: with native oneDNN bfloat16 the reward pass's
     convolutions take the fused call, without it the unfused pair (which runs everywhere); float32 takes
-    the fused call either way. The result is the same convolution."""
+    the fused call either way (per member). The result is the same convolution."""
     calls = []
 
     def fused(h, weight, bias, padding, groups):  # stands in for the oneDNN call this CPU may refuse
@@ -132,5 +132,6 @@ def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monke
     calls.clear()
     ensemble.config = dataclasses.replace(ensemble.config, reward_precision="float32")
     rewards32 = ensemble.reward(x)
-    assert calls == [torch.float32] * 2
+    # float32 runs member by member: one fused call per layer and member
+    assert calls == [torch.float32] * 2 * ensemble.num_members
     assert torch.corrcoef(torch.stack((rewards32, rewards16)))[0, 1] > 0.999

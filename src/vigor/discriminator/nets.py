@@ -438,6 +438,8 @@ class EnsembleDiscriminator(nn.Module):
             ]
             return torch.cat(chunks) if chunks else descriptors.new_zeros(0, dtype=torch.float64)
         x = self._inputs(descriptors)
+        if x.dtype == torch.float32:
+            return self._member_by_member_mean_logits(x, chunk_size)
         E, C, k = self.head_weight.shape
         block = self._head_block()
         padding = self.body.padding
@@ -450,6 +452,65 @@ class EnsembleDiscriminator(nn.Module):
             h = self.body(x[i : i + chunk_size], True, None)
             y = self._head_taps(h, block).view(h.shape[0], T * E * k).float()
             torch.mv(y, window, out=total[i : i + h.shape[0]])
+        return total.double() + T * self.head_bias.double().mean()
+
+    def _step_summed_head(self, T: int) -> torch.Tensor:
+        """``[E, T*C]``: member ``e``'s head taps summed per input step, ``V[e, s*C + c] = sum_j inside(s, j)
+        w_e[c, j]`` over the taps ``j`` through which step ``s`` reaches the (zero-padded) output. The summed
+        trajectory logit of member ``e`` is then ``h_e.view(B, T*C) @ V[e] + T * head_bias[e]``: one
+        matrix-vector product instead of the head convolution and the sum over steps."""
+        E, C, k = self.head_weight.shape
+        padding = self.body.padding
+        steps = torch.arange(T, device=self.head_weight.device)
+        # output step t = s - j + padding must lie inside [0, T)
+        out_step = steps.view(T, 1) - torch.arange(k, device=steps.device) + padding
+        inside = ((out_step >= 0) & (out_step < T)).to(self.head_weight.dtype)  # [s, j]
+        return torch.einsum("sj,ecj->esc", inside, self.head_weight).reshape(E, T * C)
+
+    def _member_by_member_mean_logits(self, x: torch.Tensor, chunk_size: int) -> torch.Tensor:
+        """:meth:`mean_trajectory_logits` of the CNN / MLP in float32: every member's layers run as
+        ordinary (ungrouped) convolutions on that member's own contiguous activations, and the head as
+        one matrix-vector product (:meth:`_step_summed_head`). On AVX2 CPUs oneDNN's float32 kernels run
+        a 32-channel convolution at about the core's matrix-product rate, but the grouped convolution of
+        all members at less than half of it (BENCHMARKS.md), so ``E`` small convolutions beat one
+        grouped one. The bfloat16 route (AMX) keeps the grouped, fused convolutions.
+
+        ``x``: ``[N, T, F+1]`` inputs with the timestamp. Returns ``[N]`` float64.
+        """
+        N, T, _ = x.shape
+        body, E = self.body, self.num_members
+        head = self._step_summed_head(T) / E  # the member mean's 1/E folded in
+        layers = []
+        for layer, (weight, bias) in enumerate(zip(body.weights, body.biases, strict=True)):
+            members = []
+            for e in range(E):
+                norm = None
+                if body.batch_norm:
+                    norm = tuple(
+                        t[e]
+                        for t in (
+                            getattr(body, f"running_mean_{layer}"),
+                            getattr(body, f"running_var_{layer}"),
+                            body.bn_weights[layer],
+                            body.bn_biases[layer],
+                        )
+                    )
+                members.append((weight[e].unsqueeze(2), bias[e], norm))
+            layers.append(members)
+        total = torch.zeros(N, dtype=torch.float32, device=x.device)
+        for i in range(0, N, chunk_size):
+            # [B, T, F+1] contiguous is [B, F+1, 1, T] channels-last (a view)
+            inputs = x[i : i + chunk_size].unsqueeze(1).permute(0, 3, 1, 2)
+            out = total[i : i + inputs.shape[0]]
+            for e in range(E):
+                h = inputs
+                for members in layers:
+                    weight, bias, norm = members[e]
+                    h = _conv_leaky_relu(h, weight, bias, body.padding, 1)
+                    if norm is not None:
+                        h = F.batch_norm(h, *norm, False, BN_MOMENTUM, BN_EPS)
+                # channels-last [B, C, 1, T] is [B, T*C] in memory
+                out.addmv_(h.permute(0, 2, 3, 1).reshape(h.shape[0], -1), head[e])
         return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:
