@@ -171,6 +171,24 @@ def test_empty_and_impossible_train_options(tmp_path, args, fragment):
 
 
 @pytest.mark.parametrize(
+    ("args", "omp", "fragment"),
+    [
+        (["--threads", "0"], "", "--threads 0"),
+        ([], "many", "OMP_NUM_THREADS='many'"),
+        ([], "0", "OMP_NUM_THREADS"),
+    ],
+    ids=["option", "variable", "variable-zero"],
+)
+def test_bad_thread_counts_are_one_line(tmp_path, args, omp, fragment):
+    result = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "train", "planar-reacher", "--iterations", "1", *args],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120, env={**os.environ, "OMP_NUM_THREADS": omp},
+    )  # fmt: skip
+    assert_one_line_error(result, fragment)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
     "args",
     [["--seed", "-1"], ["--contexts", "100000000"], ["--demos", "100000000"]],
     ids=["seed", "contexts", "demos"],

@@ -20,6 +20,7 @@ import yaml
 
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec, shipped_specs
+from vigor.machine import available_cores
 from vigor.runs import RunDirectory
 
 SMALL_VIGOR = [
@@ -184,6 +185,9 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     assert result.returncode == 2
     states = sweeps.states(spec)
     assert [states[run.id] for run in spec.runs] == ["done", "done", "failed", "failed"]
+    # each of the 2 workers got its share of the cores as torch threads
+    threads = {json.loads((run.directory / "summary.json").read_text())["threads"] for run in spec.runs[:2]}
+    assert threads == {max(1, available_cores() // 2)}
     record = sweeps.read_failure(spec.out, spec.runs[2])
     assert "missing.npz" in record["error"] and Path(record["log"]).is_file()
     status = vigor_cli("sweep", "status", str(path))

@@ -48,12 +48,20 @@ def summary_without_wall_time(path: Path) -> dict:
     return summary
 
 
-def test_run_directory_contract_and_same_seed_same_metrics(tmp_path):
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_run_directory_contract_and_same_seed_same_metrics(tmp_path, threads):
+    """Same seed and same thread count, same numbers (two threads sum some products in another order than
+    one, so across thread counts the numbers differ in the last bits and then drift: docs/decisions.md)."""
     for name in ("a", "b"):
         result = vigor(
-            "train", "planar-reacher", "--iterations", "3", "--seed", "7", "--out", name, *SMALL, cwd=tmp_path
-        )
+            "train", "planar-reacher", "--iterations", "3", "--seed", "7", "--out", name,
+            "--threads", threads, *SMALL, cwd=tmp_path,
+        )  # fmt: skip
         assert result.returncode == 0, result.stderr
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["threads"] == int(threads)
+    assert rows_without_wall_time(tmp_path / "a" / "metrics.csv") == rows_without_wall_time(
+        tmp_path / "b" / "metrics.csv"
+    )
     run = tmp_path / "a"
     config = yaml.safe_load((run / "config.yaml").read_text())
     assert config["seed"] == 7 and config["task"] == "planar-reacher" and config["method"] == "vigor"

@@ -6,27 +6,20 @@ file or option and the problem, and exits with status 2.
 
 from __future__ import annotations
 
-import os
+import functools
+import sys
+import time
+import unicodedata
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
-# One intra-op thread per process unless the user says otherwise: the workloads are many small tensor
-# operations, which extra threads slow down (docs/decisions.md). Set before torch is imported so OpenMP
-# picks it up.
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+import typer
+from rich.console import Console
+from rich.table import Table
 
-import functools  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-import unicodedata  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, Annotated  # noqa: E402
-
-import typer  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from vigor import interrupts, names  # noqa: E402
-from vigor.errors import RunInterrupted, UserError  # noqa: E402
-from vigor.progress import BarProgress, PlainProgress  # noqa: E402
+from vigor import interrupts, names
+from vigor.errors import RunInterrupted, UserError
+from vigor.progress import BarProgress, PlainProgress
 
 if TYPE_CHECKING:
     from vigor.config import Config
@@ -77,12 +70,17 @@ def user_errors(command):
     return wrapper
 
 
-def _threads() -> None:
-    """One torch thread (OMP_NUM_THREADS) and a malloc that keeps freed memory, for the commands that
-    compute."""
+def _threads(threads: int | None = None) -> None:
+    """torch's threads (``--threads``, else OMP_NUM_THREADS, else every core) and a malloc that keeps freed
+    memory, for the commands that compute."""
+    from vigor.machine import thread_count, wait_passively
+
+    # before torch loads OpenMP, which reads (and complains about) the variables
+    count = thread_count(threads)
+    wait_passively()
     from vigor.runtime import configure_threads, keep_freed_memory
 
-    configure_threads()
+    configure_threads(count)
     keep_freed_memory()
 
 
@@ -109,14 +107,17 @@ def train(
     max_memory: Annotated[
         float | None, typer.Option(help="GiB the run may use (default: 80% of the memory available).")
     ] = None,
+    threads: Annotated[
+        int | None, typer.Option(help="torch threads (default: OMP_NUM_THREADS, else every core).")
+    ] = None,
 ) -> None:
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
+    _threads(threads)
     from vigor.config import apply_overrides
     from vigor.runner import packaged_config, read_run_config, resolve_config
     from vigor.runs import RunDirectory
     from vigor.tasks import task_spec
 
-    _threads()
     _check_arguments(method=method, demos=demos, out=out, resume=resume)
     if resume is not None:
         fixed = {"--config": config, "--set": set_, "--seed": seed, "--demos": demos, "--out": out}
@@ -124,7 +125,7 @@ def train(
         if given:
             raise UserError(
                 f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
-                "only --iterations and --max-memory can be given)"
+                "only --iterations, --max-memory and --threads can be given)"
             )
         run = RunDirectory(resume)
         resolved = read_run_config(run)
@@ -232,11 +233,11 @@ def evaluate(
     samples: Annotated[int | None, typer.Option(help="Evaluation samples per component.")] = None,
 ) -> None:
     """Re-evaluate the final policies of a run and print the summary (summary.json is not changed)."""
+    _threads()
     from vigor.methods.driver import build_summary
     from vigor.runner import evaluate_run
     from vigor.runs import RunDirectory
 
-    _threads()
     config, task, data, splits = evaluate_run(RunDirectory(run_dir), samples)
     _print_summary(build_summary(config, task, data, splits))
 
@@ -245,11 +246,11 @@ def evaluate(
 @user_errors
 def plot(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Redraw the plots of a run from its last checkpoint into RUN_DIR/plots."""
+    _threads()
     from vigor.methods.driver import write_plots
     from vigor.runner import evaluate_run
     from vigor.runs import RunDirectory
 
-    _threads()
     run = RunDirectory(run_dir)
     config, task, data, splits = evaluate_run(run)
     write_plots(run, config, task, data, splits)
@@ -269,11 +270,11 @@ def demos_generate(
     seed: Annotated[int | None, typer.Option(help="Seed (default: the built-in dataset's).")] = None,
 ) -> None:
     """Generate synthetic expert demonstrations for TASK (the built-in dataset with the defaults)."""
+    _threads()
     from vigor.demos import save_dataset
     from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset, check_generated_counts
     from vigor.tasks import get_task, task_spec
 
-    _threads()
     task_ = get_task(task)
     layout = task_spec(task).builtin.layout
     contexts = layout[0] if contexts is None else contexts
@@ -315,12 +316,12 @@ def demos_show(
     ] = None,
 ) -> None:
     """Summarise a dataset (shapes, expert metrics, versatility) and plot its demonstrations."""
+    _threads()
     from vigor.demos.dataset import load_dataset
     from vigor.evaluation import evaluate_expert
     from vigor.plots import plot_demonstrations
     from vigor.tasks import get_task, task_spec
 
-    _threads()
     dataset = load_dataset(file)
     task = get_task(dataset.task)
     dataset = load_dataset(file, task)

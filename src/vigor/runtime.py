@@ -1,4 +1,4 @@
-"""Process settings and small run utilities: one torch thread, a malloc that keeps memory, no subnormal
+"""Process settings and small run utilities: torch's thread count, a malloc that keeps memory, no subnormal
 floats while training, seeding, and the per-phase timer of an iteration.
 
 glibc returns every freed block above 128 KiB to the operating system and maps it anew on the next
@@ -23,6 +23,7 @@ from collections.abc import Iterator
 import torch
 
 from vigor import interrupts
+from vigor.machine import thread_count
 
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
 
@@ -40,9 +41,11 @@ def keep_freed_memory() -> bool:
     return all(mallopt(option, value) == 1 for option, value in settings)
 
 
-def configure_threads() -> None:
-    """One torch intra-op thread unless ``OMP_NUM_THREADS`` says otherwise (see docs/decisions.md)."""
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+def configure_threads(requested: int | None = None) -> int:
+    """Set torch's intra-op threads to :func:`thread_count` and return the count."""
+    threads = thread_count(requested)
+    torch.set_num_threads(threads)
+    return threads
 
 
 @contextlib.contextmanager

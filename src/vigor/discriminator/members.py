@@ -25,7 +25,8 @@ import numpy as np
 import torch
 
 from vigor.discriminator.config import DiscriminatorConfig
-from vigor.discriminator.nets import DropoutMasks, EnsembleDiscriminator
+from vigor.discriminator.dropout import DropoutMasks
+from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.errors import UserError
 from vigor.optim import Adam
 

@@ -32,15 +32,14 @@ Batching over members:
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.dropout import DropoutMasks
 from vigor.errors import UserError
 
 ARCHITECTURES = ("cnn", "mlp", "lstm")
@@ -61,66 +60,6 @@ def _uniform(shape: tuple[int, ...], bound: float, generators: Generators) -> nn
     for e in range(shape[0]):
         weight[e].uniform_(-bound, bound, generator=None if generators is None else generators[e])
     return nn.Parameter(weight)
-
-
-class DropoutMasks:
-    """Reproducible element-wise dropout masks from a generator the owner controls.
-
-    ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` costs about 7 ns per element on
-    the CPU (2 ms per mask of a planar training batch, a third of a whole ``fit``). On the CPU the masks
-    therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)`` (about
-    0.5 ns per element, keep probability exact to 2e-10); on CUDA from ``uniform_`` with a CUDA generator.
-
-    Args:
-        seed: seeds the generator.
-        device: where the masks are needed.
-    """
-
-    def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
-        self.device = torch.device(device)
-        if self.device.type == "cpu":
-            self._numpy = np.random.Generator(np.random.SFC64(seed))
-        else:
-            self._torch = torch.Generator(device=self.device).manual_seed(seed)
-
-    def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
-        """A float mask shaped and laid out (strides) like ``like``: 0 with probability ``p``, else
-        ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
-        mask = torch.empty_like(like)  # keeps the channels-last layout (a mixed-layout product is slow)
-        if self.device.type != "cpu":
-            mask.uniform_(generator=self._torch).lt_(1.0 - p)
-        else:
-            n = like.numel()
-            threshold = min(round((1.0 - p) * 2**32), 2**32)
-            raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
-            # the mask is i.i.d., so filling the storage in memory order is as good as any order; copied
-            # from uint8 because torch's bool -> float copy is slower
-            mask.as_strided((n,), (1,)).copy_(torch.from_numpy((raw < threshold).view(np.uint8)))
-        return mask.mul_(1.0 / (1.0 - p))
-
-    def get_state(self) -> dict:
-        """The generator state, as plain Python values and tensors (loadable with ``weights_only=True``)."""
-        if self.device.type == "cpu":
-            state = self._numpy.bit_generator.state
-            return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
-        return {"torch": self._torch.get_state()}
-
-    def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`; a state saved on another kind of device is ignored with a warning
-        (the run goes on, but its dropout masks differ from the original run's)."""
-        if ("numpy" in state) != (self.device.type == "cpu"):
-            warnings.warn(
-                "dropout-mask generator state is from another device type; not restored",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return
-        if self.device.type == "cpu":
-            numpy_state = state["numpy"]
-            words = np.array(numpy_state["state"]["state"], dtype=np.uint64)
-            self._numpy.bit_generator.state = {**numpy_state, "state": {"state": words}}
-        else:
-            self._torch.set_state(state["torch"])
 
 
 def _fused_conv_available() -> bool:

@@ -44,6 +44,7 @@ from typing import Any, Literal
 from vigor.config import MAX_CONFIG_BYTES
 from vigor.errors import RunInterrupted, UserError
 from vigor.experiments.spec import SweepRun, SweepSpec
+from vigor.machine import THREADS_VARIABLE, WAIT_POLICY_VARIABLE, available_cores
 from vigor.runs import LOCK, RunDirectory
 
 State = Literal["done", "stale", "running", "failed", "damaged", "resumable", "pending"]
@@ -387,11 +388,14 @@ def run_local(
     jobs: int | None = None,
     on_event: Callable[[SweepRun, str], None] | None = None,
 ) -> dict[str, str]:
-    """Run every run still to do, ``jobs`` worker processes at a time (default: the number of cores);
-    returns each attempted run's outcome (``finished``, ``resumed``, ``failed (...)``) by id."""
+    """Run every run still to do, ``jobs`` worker processes at a time (default: the number of cores), each
+    with ``cores // jobs`` torch threads (at least one); returns each attempted run's outcome
+    (``finished``, ``resumed``, ``failed (...)``) by id."""
     runs = todo(spec)
     record_spec(spec)
-    jobs = max(1, jobs or os.cpu_count() or 1)
+    cores = available_cores()
+    jobs = max(1, jobs or cores)
+    threads = str(max(1, cores // jobs))
     outcomes: dict[str, str] = {}
 
     def attempt(run: SweepRun) -> None:
@@ -400,7 +404,8 @@ def run_local(
         resuming = (run.directory / "config.yaml").is_file()
         log = log_file(spec.out, run)
         log.parent.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        env = {**os.environ, THREADS_VARIABLE: threads, "MKL_NUM_THREADS": threads}
+        env.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")  # see vigor.machine.wait_passively
         with log.open("a") as handle:
             handle.write(
                 f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(worker_command(spec, run))}\n"

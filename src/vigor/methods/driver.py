@@ -340,8 +340,9 @@ def build_summary(
     run_length: dict[str, int] | None = None,
     wall_time_s: float | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` content: run identity, how long it ran and its wall time (when given: a
-    re-evaluation has neither), each split, and the experts.
+    """The ``summary.json`` content: run identity, how long it ran and its wall time with the torch threads
+    and the CPU's instruction set it ran on (when given: a re-evaluation has none of these), each split,
+    and the experts.
 
     Args:
         run_length: ``{"iterations": rows of metrics.csv}``, and for a method that counts its progress
@@ -351,6 +352,9 @@ def build_summary(
     summary.update(run_length or {})
     if wall_time_s is not None:
         summary["wall_time_s"] = wall_time_s
+        # what the wall time and the numbers depend on (docs/decisions.md: threads and CPU classes)
+        summary["threads"] = torch.get_num_threads()
+        summary["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     for split, evaluation in splits.items():
         summary[split] = split_summary(task, evaluation)
     summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)

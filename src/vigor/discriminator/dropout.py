@@ -1,0 +1,68 @@
+"""Reproducible dropout masks from a generator the ensemble owns (its state is part of a checkpoint)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+
+
+class DropoutMasks:
+    """Reproducible element-wise dropout masks from a generator the owner controls.
+
+    ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` costs about 7 ns per element on
+    the CPU (2 ms per mask of a planar training batch, a third of a whole ``fit``). On the CPU the masks
+    therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)`` (about
+    0.5 ns per element, keep probability exact to 2e-10); on CUDA from ``uniform_`` with a CUDA generator.
+
+    Args:
+        seed: seeds the generator.
+        device: where the masks are needed.
+    """
+
+    def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)
+        if self.device.type == "cpu":
+            self._numpy = np.random.Generator(np.random.SFC64(seed))
+        else:
+            self._torch = torch.Generator(device=self.device).manual_seed(seed)
+
+    def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
+        """A float mask shaped and laid out (strides) like ``like``: 0 with probability ``p``, else
+        ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
+        mask = torch.empty_like(like)  # keeps the channels-last layout (a mixed-layout product is slow)
+        if self.device.type != "cpu":
+            mask.uniform_(generator=self._torch).lt_(1.0 - p)
+        else:
+            n = like.numel()
+            threshold = min(round((1.0 - p) * 2**32), 2**32)
+            raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
+            # the mask is i.i.d., so filling the storage in memory order is as good as any order; copied
+            # from uint8 because torch's bool -> float copy is slower
+            mask.as_strided((n,), (1,)).copy_(torch.from_numpy((raw < threshold).view(np.uint8)))
+        return mask.mul_(1.0 / (1.0 - p))
+
+    def get_state(self) -> dict:
+        """The generator state, as plain Python values and tensors (loadable with ``weights_only=True``)."""
+        if self.device.type == "cpu":
+            state = self._numpy.bit_generator.state
+            return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
+        return {"torch": self._torch.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`; a state saved on another kind of device is ignored with a warning
+        (the run goes on, but its dropout masks differ from the original run's)."""
+        if ("numpy" in state) != (self.device.type == "cpu"):
+            warnings.warn(
+                "dropout-mask generator state is from another device type; not restored",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return
+        if self.device.type == "cpu":
+            numpy_state = state["numpy"]
+            words = np.array(numpy_state["state"]["state"], dtype=np.uint64)
+            self._numpy.bit_generator.state = {**numpy_state, "state": {"state": words}}
+        else:
+            self._torch.set_state(state["torch"])
