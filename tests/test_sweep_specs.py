@@ -218,6 +218,17 @@ def test_reproduce_refuses_an_out_that_is_a_file(tmp_path):
     assert_one_line_error(result.returncode, result.stderr, f"--out {tmp_path / 'file'}")
 
 
+@pytest.mark.parametrize("where", ["inside-a-file", "png-is-a-folder"])
+def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "file" / "figures" if where == "inside-a-file" else tmp_path / "figures"
+    if where == "png-is-a-folder":
+        (out / "figure6.png").mkdir(parents=True)  # the figure's own file cannot be written
+    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(tmp_path), "--out", str(out))
+    assert_one_line_error(result.returncode, result.stderr, "cannot write the figure there")
+    assert str(out) in result.stderr
+
+
 # ------------------------------------------------------------------------------------------ damage
 SPLIT = {"success_rate": 0.5, "success_rate_per_component": [0.5, 0.25]}
 SUMMARY = {"train": SPLIT, "test": SPLIT}

@@ -18,12 +18,13 @@ A run that is not done is named on the figure, in the CSV
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import shutil
 import statistics
 import tempfile
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,7 +75,8 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     made_by = recorded_spec(Path(sweep_dir)) if sweep_dir is not None else None
     spec = load_spec(made_by or FIGURE_SPECS.get(name, name), sweep_dir)
     folder = Path(out) if out is not None else spec.out / "figures"
-    folder.mkdir(parents=True, exist_ok=True)
+    with _writing(folder):
+        folder.mkdir(parents=True, exist_ok=True)
     done = summaries(spec)
     missing = [run.id for run in spec.runs if run.id not in done]
     figure = Figure(folder / f"{name}.png", folder / f"{name}.csv", missing)
@@ -84,6 +86,15 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     else:
         drawer(spec, done, figure)
     return figure
+
+
+@contextlib.contextmanager
+def _writing(target: Path) -> Iterator[None]:
+    """An unwritable figure folder or file (no permission, a file in the path, a full disk) is one line."""
+    try:
+        yield
+    except OSError as error:
+        raise UserError(f"{target}: cannot write the figure there ({error.strerror or error})") from None
 
 
 def _drawer(name: str) -> Callable[[SweepSpec, dict, Figure], None] | None:
@@ -118,7 +129,8 @@ def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplo
         fig.text(0.01, 0.01, "missing runs: " + "\n".join(lines), fontsize=6, color="#b00000", va="bottom")
         bottom = 0.03 + 0.025 * len(lines)
     fig.tight_layout(rect=(0, bottom, 1, 0.95))
-    fig.savefig(figure.png, dpi=130)
+    with _writing(figure.png):
+        fig.savefig(figure.png, dpi=130)
     plt.close(fig)
 
 
@@ -309,13 +321,14 @@ def draw_box_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> N
         )
         for part, suffix in kept.items():
             source = next(path for path in written if part in path.name)
-            shutil.move(source, figure.png.with_name(f"{name}{suffix}.png"))
+            with _writing(figure.png.with_name(f"{name}{suffix}.png")):
+                shutil.move(source, figure.png.with_name(f"{name}{suffix}.png"))
     _write_csv(figure, _component_rows(run, splits["test"], len(data.test_contexts)))
 
 
 def _write_csv(figure: Figure, rows: list[dict]) -> None:
     columns = list(dict.fromkeys(key for row in rows for key in row))
-    with figure.csv.open("w", newline="") as handle:
+    with _writing(figure.csv), figure.csv.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=[*columns, "missing_run"], restval="")
         writer.writeheader()
         for row in rows:
