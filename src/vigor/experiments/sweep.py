@@ -14,8 +14,8 @@ A run's state comes from its directory alone, so any number of sweep commands (a
 
 One attempt (:func:`execute`) trains from scratch, resumes from the checkpoint, or skips a done run. The
 local launcher (:func:`run_local`) starts every attempt as its own ``python -m vigor.experiments.worker``
-process with one torch thread, ``jobs`` at a time, so a killed or crashing run ends only itself; its
-console output goes to ``OUT/.sweep/logs/<id>.log``.
+process with ``cores // jobs`` torch threads, ``jobs`` at a time, so a killed or crashing run ends only
+itself; its console output goes to ``OUT/.sweep/logs/<id>.log``.
 
 The states come from the files alone, except that telling ``done`` from ``stale`` resolves the run's config:
 only then, and to train, is :mod:`vigor.runner` (the methods and tasks: torch and more) imported. That
