@@ -66,6 +66,15 @@ def test_gradient_and_loss_match_autograd_on_mixture_same_family(components, tra
     assert terms["entropy"] == pytest.approx(entropy.mean().item(), abs=1e-5)
 
 
+@pytest.mark.parametrize(
+    "args",
+    [(2, 30, 4, 256, 1, False), (3, 12, 0, 8, 4, True), (2, 30, 2, 16, 5, False), (1, 7, 1, 3, 1, True)],
+)
+def test_parameter_count_without_building_the_network(args):
+    """The memory estimate counts the parameters from the layout alone (a width of 8192 is 800 MB)."""
+    assert MixtureDensityMLP.num_parameters(*args) == MixtureDensityMLP(*args).params.numel()
+
+
 def test_initialisation_is_sb3_like():
     torch.manual_seed(0)
     net = MixtureDensityMLP(4, 25, 2, 64, 5, False)

@@ -338,9 +338,17 @@ def test_bad_settings_end_in_one_line_before_any_progress(tmp_path, args):
     assert not (tmp_path / "run" / "metrics.csv").exists()
 
 
-def test_a_run_too_large_for_the_machine_is_refused(tmp_path):
-    args = ["train", "panda-reacher", "--set", "policy.samples_per_component=100000", "--out", str(tmp_path)]
-    result = CliRunner().invoke(app, args)
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["panda-reacher", "--set", "policy.samples_per_component=100000"],
+        ["planar-reacher", "--method", "bc-t", "--set", "bc.width=65536"],  # 13 G parameters
+        ["planar-reacher", "--method", "gail", "--set", "gail.num_envs=4096", "--set", "gail.n_steps=100000"],
+    ],
+    ids=["vigor", "bc-t", "gail"],
+)
+def test_a_run_too_large_for_the_machine_is_refused(tmp_path, args):
+    result = CliRunner().invoke(app, ["train", *args, "--out", str(tmp_path)])
     assert result.exit_code == 2
     assert "GiB it may use (--max-memory, default 80% of the memory available)" in one_line(result.output)
 

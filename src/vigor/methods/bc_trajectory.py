@@ -281,6 +281,25 @@ class TrajectoryBC(Method):
     def num_iterations(self) -> int:
         return math.ceil(self.config.bc.epochs / self.block_epochs)
 
+    def memory_bytes(self) -> int:
+        """The network's float32 parameters with their gradient and Adam's two moments (4 copies; a fifth,
+        the early-stopping snapshot, with ``bc.patience``), and while a checkpoint is written three more of
+        parameters, moments and snapshot each (the state's clones, torch's serialised buffer, the framed
+        file content). The demonstrations and the evaluation are small. Measured against peaks in
+        benchmarks/memory_estimate.py."""
+        bc, task = self.config.bc, self.task
+        context_dim = math.prod(self.data.contexts.shape[1:])
+        parameters = MixtureDensityMLP.num_parameters(
+            context_dim,
+            task.promp.num_params,
+            bc.layers,
+            bc.width,
+            bc.num_components,
+            bc.train_mixture_weights,
+        )
+        snapshot = 1 if bc.patience else 0
+        return 4 * parameters * (4 + snapshot + 3 * (3 + snapshot))
+
     def finished(self, iteration: int) -> bool:
         return self.trainer.done
 

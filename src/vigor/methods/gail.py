@@ -56,8 +56,10 @@ from vigor.methods.state_action import (
     envs,
     evaluate_splits_closed_loop,
     imitation_logger,
+    mlp_parameters,
     numpy_global_state,
     set_numpy_global_state,
+    state_action_bytes,
 )
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything
@@ -165,6 +167,26 @@ class Gail(Method):
 
     def progress(self, iteration: int) -> tuple[int, int]:
         return iteration * self.round_steps, self.num_iterations * self.round_steps
+
+    def memory_bytes(self) -> int:
+        """The libraries, PPO's policy and value networks and the discriminator with their Adam states and
+        checkpoint copies, the expert transitions (:func:`state_action_bytes`), and per round PPO's
+        rollout buffer (float32 observations, actions and 6 scalars per step) and imitation's generator
+        samples for the discriminator (observations twice, actions and done flags, float64, two copies
+        while they are converted). Measured against peaks in benchmarks/memory_estimate.py."""
+        gail, task = self.config.gail, self.task
+        observation = task.num_steps * task.num_features + task.promp.num_dof + 2
+        action = task.promp.num_dof
+        hidden = (gail.policy_layers, gail.policy_width)
+        parameters = (
+            mlp_parameters(observation, *hidden, action) + action  # actor and its log std
+            + mlp_parameters(observation, *hidden, 1)  # critic
+            + mlp_parameters(observation + action, gail.discriminator_layers, gail.discriminator_width, 1)
+        )  # fmt: skip
+        demos = self.data.expert_trajectories.shape[0] * self.data.expert_trajectories.shape[1]
+        rollout = self.round_steps * (observation + action + 6) * 4
+        samples = self.round_steps * (2 * observation + action + 1) * 8 * 2
+        return state_action_bytes(task, demos, task.num_steps, parameters) + rollout + samples
 
     def setup(self) -> None:
         from imitation.algorithms.adversarial.gail import GAIL

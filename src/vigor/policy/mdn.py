@@ -36,20 +36,33 @@ class MixtureDensityMLP:
     ) -> None:
         self.dim, self.num_components = dim, num_components
         self.train_weights = train_weights and num_components > 1
-        shapes: list[tuple[int, ...]] = []
-        fan_in = context_dim
-        for _ in range(layers):
-            shapes += [(width, fan_in), (width,)]
-            fan_in = width
         self.num_layers = layers
         self.head_outputs = num_components * dim + (num_components if self.train_weights else 0)
-        shapes += [(self.head_outputs, fan_in), (self.head_outputs,), (num_components, dim)]
-        self.shapes = shapes
+        self.shapes = shapes = self.layout(context_dim, dim, layers, width, num_components, train_weights)
         self.params = torch.zeros(sum(math.prod(s) for s in shapes))
         self.grad = torch.zeros_like(self.params)
         self._p = self._views(self.params)
         self._g = self._views(self.grad)
         self.initialize()
+
+    @staticmethod
+    def layout(
+        context_dim: int, dim: int, layers: int, width: int, num_components: int, train_weights: bool
+    ) -> list[tuple[int, ...]]:
+        """The shapes of the parameters in the flat vector, in order (same arguments as the network): per
+        hidden layer its weight and bias, then the head's, then the per-component log standard deviations."""
+        shapes: list[tuple[int, ...]] = []
+        fan_in = context_dim
+        for _ in range(layers):
+            shapes += [(width, fan_in), (width,)]
+            fan_in = width
+        heads = num_components * dim + (num_components if train_weights and num_components > 1 else 0)
+        return [*shapes, (heads, fan_in), (heads,), (num_components, dim)]
+
+    @classmethod
+    def num_parameters(cls, *args: int | bool) -> int:
+        """The length of :attr:`params` for the network's arguments, without building it."""
+        return sum(math.prod(shape) for shape in cls.layout(*args))  # type: ignore[arg-type]
 
     def _views(self, flat: torch.Tensor) -> list[torch.Tensor]:
         views, offset = [], 0
