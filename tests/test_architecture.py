@@ -34,8 +34,9 @@ DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset(
 #: Modules whose functions may import any project module: each command of the CLI imports what it runs, so
 #: that `vigor --help` and the commands that only read (`vigor sweep status`) start without torch and the
 #: rest (tests/test_cli_startup.py). Nothing imports the CLI, so its deferred imports can hide no cycle. The
-#: program's entry (vigor.__main__) installs its SIGINT handler before it imports the CLI (vigor.interrupts).
-DEFERRING_MODULES: frozenset[str] = frozenset({"vigor.cli", "vigor.__main__"})
+#: program's entry (vigor.__main__) installs its SIGINT handler before it imports the CLI (vigor.interrupts),
+#: and so does a sweep's worker process (vigor.experiments.worker) before it imports the library.
+DEFERRING_MODULES: frozenset[str] = frozenset({"vigor.cli", "vigor.__main__", "vigor.experiments.worker"})
 
 
 def _module_name(path: Path) -> str:

@@ -175,6 +175,21 @@ def test_local_pool_survives_a_killed_run_and_resumes_it(tmp_path):
     assert status.returncode == 0 and "4 done" in status.stdout
 
 
+@pytest.mark.parametrize("delay", [0.2, 1.0])
+def test_ctrl_c_reaching_a_worker_while_it_imports_is_one_line(tmp_path, delay):
+    """In a terminal Ctrl-C reaches every worker of the sweep's process group, also one still importing
+    torch: the worker ends with 130 and one line (its log is the sweep's record), never a traceback."""
+    from vigor import interrupts
+
+    spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
+    worker = subprocess.Popen(sweeps.worker_command(spec, spec.runs[0]), stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    worker.send_signal(signal.SIGINT)
+    _, stderr = worker.communicate(timeout=120)
+    assert worker.returncode == interrupts.EXIT_STATUS, stderr
+    assert stderr == interrupts.INTERRUPTED + "\n"
+
+
 def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     path = write_spec(tmp_path, vigor_iterations=2)
     values = yaml.safe_load(path.read_text())

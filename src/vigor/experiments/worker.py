@@ -3,24 +3,41 @@
     python -m vigor.experiments.worker SPEC OUT RUN_ID
 
 Exit status 0 when the run is done, 2 with one line on stderr for bad input (recorded as the run's
-failure), 128 + the signal's number when a signal stopped it at a safe point (its checkpoint on disk).
+failure), 128 + the signal's number when a signal stopped it at a safe point (its checkpoint on disk), 130
+with one line for a Ctrl-C before the run reached its safe points (in the terminal, Ctrl-C reaches every
+worker of the sweep's process group, also one still importing torch).
+
+Like the program's entry (``vigor.__main__``), the worker installs its SIGINT handler before it imports the
+library, so its imports are inside :func:`main` (named in tests/test_architecture.py).
 """
 
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-from vigor.errors import RunInterrupted, UserError
-from vigor.experiments.spec import load_spec
-from vigor.experiments.sweep import attempt_in_process
-from vigor.runtime import configure_threads
+from vigor import interrupts
 
 
 def main(argv: list[str] | None = None) -> int:
-    spec_path, out, run_id = argv if argv is not None else sys.argv[1:]
-    configure_threads()
+    interrupts.install()
     try:
+        return _attempt(argv if argv is not None else sys.argv[1:])
+    except KeyboardInterrupt:
+        print(interrupts.INTERRUPTED, file=sys.stderr)
+        return interrupts.EXIT_STATUS
+
+
+def _attempt(argv: list[str]) -> int:
+    from pathlib import Path
+
+    from vigor.errors import RunInterrupted, UserError
+    from vigor.experiments.spec import load_spec
+    from vigor.experiments.sweep import attempt_in_process
+    from vigor.runtime import configure_threads
+
+    spec_path, out, run_id = argv
+    try:
+        configure_threads()
         spec = load_spec(spec_path, Path(out))
         runs = {run.id: run for run in spec.runs}
         if run_id not in runs:
