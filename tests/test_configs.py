@@ -90,3 +90,73 @@ def test_a_run_carries_only_its_methods_sections() -> None:
     assert set(resolve_config("planar-reacher", "drex").sections) == {"policy", "discriminator", "drex"}
     assert set(resolve_config("planar-reacher", "bc-t").to_dict()) >= {"bc", "data", "evaluation"}
     assert "policy" not in resolve_config("planar-reacher", "bc-t").to_dict()
+
+
+# ------------------------------------------------------------------------------------------ data layout
+@pytest.mark.parametrize("task", PAPER_TASKS)
+def test_a_task_declares_its_data_layout_once(task: str) -> None:
+    """Only the task's configs/data.yaml holds a data section, and every method resolves to it."""
+    from vigor.config import read_yaml
+    from vigor.methods import METHODS as ALL_METHODS
+    from vigor.tasks import task_spec
+
+    spec = task_spec(task)
+    with_data = sorted(path.name for path in spec.configs.glob("*.yaml") if "data" in read_yaml(path))
+    assert with_data == ["data.yaml"]
+    layout = read_yaml(spec.data_file())["data"]
+    for method in ALL_METHODS:
+        data = resolve_config(task, method).data
+        assert {key: getattr(data, key) for key in layout} == layout, method
+
+
+def test_the_methods_of_a_sweep_share_one_split_per_seed(tmp_path) -> None:
+    """A two-method sweep of one seed gives both runs the same train and test contexts; a spec whose
+    methods of one variant would use different splits is refused when it is loaded (as --dry-run does)."""
+    import json  # YAML without aliases (safe_dump writes aliases for repeated lists, which specs refuse)
+
+    from vigor.experiments.spec import load_spec
+    from vigor.runner import prepare
+
+    grid = {"tasks": ["planar-reacher"], "methods": ["vigor", "bc-t"], "seeds": [3]}
+    spec_file = tmp_path / "two.yaml"
+    spec_file.write_text(json.dumps({"name": "two", "out": str(tmp_path / "out"), "grids": [grid]}))
+    splits = []
+    for run in load_spec(spec_file).runs:
+        data = prepare(run.config())[1]
+        splits.append((data.train_ids.tolist(), data.test_ids.tolist()))
+    assert len(splits) == 2 and splits[0] == splits[1]
+    other = {**grid, "methods": ["bc-t"], "set": ["data.demos_per_context=3"]}
+    spec_file.write_text(
+        json.dumps(
+            {"name": "two", "out": str(tmp_path / "out"), "grids": [{**grid, "methods": ["vigor"]}, other]}
+        )
+    )
+    with pytest.raises(UserError, match=r"different train/test splits \(data.demos_per_context\)"):
+        load_spec(spec_file)
+
+
+@pytest.mark.parametrize(
+    ("file", "text", "problem"),
+    [
+        (
+            "data.yaml",
+            "data:\n  demos_per_context: 4\npolicy:\n  num_components: 2\n",
+            "holds only the data section",
+        ),
+        ("vigor.yaml", "data:\n  demos_per_context: 4\n", "a method's config holds no data section"),
+    ],
+)
+def test_a_misplaced_data_section_is_one_line(tmp_path, monkeypatch, file, text, problem) -> None:
+    import dataclasses
+    import shutil
+
+    from vigor import runner
+    from vigor.tasks import task_spec
+
+    spec = task_spec("planar-reacher")
+    configs = tmp_path / "configs"
+    shutil.copytree(spec.configs, configs)
+    (configs / file).write_text(text)
+    monkeypatch.setattr(runner, "task_spec", lambda name: dataclasses.replace(spec, configs=configs))
+    with pytest.raises(UserError, match=problem):
+        resolve_config("planar-reacher", "vigor")

@@ -1,10 +1,11 @@
 """What ``vigor train``, ``vigor evaluate`` and ``vigor plot`` do, as library functions.
 
-Config resolution, in order (later wins): each section's dataclass defaults, the task's packaged config of
-the method (``vigor/tasks/<task>/configs/<method>.yaml``: the paper's tables), a user ``--config`` file,
-the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value is checked when
-it is set and the method's own checks run once the config is complete, so bad settings fail before any
-work starts. The resolved config is saved as ``config.yaml`` in every run directory.
+Config resolution, in order (later wins): each section's dataclass defaults, the task's data layout
+(``vigor/tasks/<task>/configs/data.yaml``: the ``data`` section every method of the task shares), the task's
+packaged config of the method (``configs/<method>.yaml``: the paper's tables; it holds no ``data``), a user
+``--config`` file, the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value
+is checked when it is set and the method's own checks run once the config is complete, so bad settings
+fail before any work starts. The resolved config is saved as ``config.yaml`` in every run directory.
 
 Example::
 
@@ -39,6 +40,29 @@ def packaged_config(task: str, method: str) -> Path | None:
     return task_spec(task).config_file(method)
 
 
+def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
+    """The task's data layout, then its packaged config of ``method``, each with its source for error
+    messages. The layout holds only the ``data`` section and a method's config none, so that every method
+    of a task sees the same train/test split for a seed (``--config`` or ``--set`` may still change it)."""
+    spec, layers = task_spec(task), []
+    data, packaged = spec.data_file(), packaged_config(task, method)
+    if data is not None:
+        values, where = read_yaml(data), f"packaged {task}/configs/{data.name}"
+        if set(values) - {"data"}:
+            raise UserError(
+                f"{where}: holds only the data section, not {', '.join(sorted(set(values) - {'data'}))}"
+            )
+        layers.append((values, where))
+    if packaged is not None:
+        values, where = read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"
+        if "data" in values:
+            raise UserError(
+                f"{where}: a method's config holds no data section (the task's is configs/data.yaml)"
+            )
+        layers.append((values, where))
+    return layers
+
+
 def resolve_config(
     task: str,
     method: str = "vigor",
@@ -49,10 +73,7 @@ def resolve_config(
     """The resolved config of a run of ``method`` on ``task`` (module docstring); ``UserError`` naming
     the source and key of the first bad value."""
     sections = method_class(method).sections
-    layers: list[tuple[dict[str, Any], str]] = []
-    packaged = packaged_config(task, method)
-    if packaged is not None:
-        layers.append((read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"))
+    layers = packaged_layers(task, method)
     if config_file is not None:
         layers.append((read_yaml(Path(config_file)), str(config_file)))
     layers.append((parse_set(overrides or []), "--set"))

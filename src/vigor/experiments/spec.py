@@ -254,7 +254,27 @@ def load_spec(name_or_path: str | Path, out: Path | str | None = None, resolve: 
             group.values  # noqa: B018 - resolves (and checks) the config of the group's runs once
         except UserError as error:
             raise UserError(f"{where}: {group.label}: {error}") from None
+    if resolve:
+        _one_split_per_variant(runs, where)
     return SweepSpec(name, file, root, runs, slurm, description)
+
+
+def _one_split_per_variant(runs: Sequence[SweepRun], where: str) -> None:
+    """The methods of one variant of a task are compared on one train/test split per seed: their resolved
+    ``data`` sections must agree (a variant that changes the data, an ablation of the number of
+    demonstrations, does so for every method in it)."""
+    seen: dict[tuple[str, str, str], tuple[SweepRun, dict[str, Any]]] = {}
+    for run in runs:
+        if run.group is None:
+            continue
+        data = run.group.values["data"]
+        first, first_data = seen.setdefault((run.task, run.variant, run.demos), (run, data))
+        differing = sorted(key for key in {*data, *first_data} if data.get(key) != first_data.get(key))
+        if differing:
+            raise UserError(
+                f"{where}: {first.id} and {run.id} would train on different train/test splits "
+                f"(data.{', data.'.join(differing)}); the methods of a variant share one split per seed"
+            )
 
 
 def expand(grids: Sequence[Grid], root: Path) -> tuple[list[SweepRun], list[RunGroup]]:

@@ -218,6 +218,10 @@ class OriginalImporter:
     load: Callable[[Path, Any, str], ImportedDemonstrations]
 
 
+#: the file name (without .yaml) of a task's data layout in its configs folder; no method has this name
+DATA_LAYOUT = "data"
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """Everything one task is, declared in its package's ``__init__.py`` as ``SPEC``.
@@ -250,3 +254,9 @@ class TaskSpec:
             return None
         file = Path(self.configs) / f"{method}.yaml"
         return file if file.is_file() else None
+
+    def data_file(self) -> Path | None:
+        """The task's data layout (``configs/data.yaml``: its ``data`` section, the paper's Table 1 values),
+        which every method of the task uses, so that the methods of a sweep see one train/test split per
+        seed; None when the task ships none (then the ``data`` section's defaults apply)."""
+        return self.config_file(DATA_LAYOUT)

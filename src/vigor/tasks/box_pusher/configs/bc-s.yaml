@@ -1,10 +1,5 @@
 # BC(S) on the Box Pusher: the paper's settings (appendix E.2, Table 4; 3000 epochs, entropy weight 1e-3).
 # Training length is bc.epochs (passes over the expert transitions); `iterations` is not used by this method.
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 3
-  demonstrations: promp
 env:
   frame_stack: 1
 bc:

@@ -1,10 +1,5 @@
 # BC(T) on the Box Pusher: the paper's settings (appendix B.3, Table 6).
 # Training length is bc.epochs (passes over the demonstrations); `iterations` is not used by this method.
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 3
-  demonstrations: promp
 bc:
   layers: 3
   width: 128

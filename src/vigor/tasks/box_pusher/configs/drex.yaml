@@ -2,11 +2,6 @@
 # settings (box-pusher_vigor.yaml): 160 samples per component for the 120-coefficient surrogate.
 iterations: 200
 descriptor: geometric
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 3
-  demonstrations: promp
 policy:
   num_components: 5
   samples_per_component: 160

@@ -3,11 +3,6 @@
 # (BENCHMARKS.md, two seeds: mean test success 0.83 at iteration 100, 0.75 at 199)
 iterations: 100
 descriptor: geometric
-data:
-  num_train_contexts: 6  # the built-in dataset's 6 balanced demonstration contexts (24: --demos FILE)
-  num_test_contexts: 6
-  demos_per_context: 3
-  demonstrations: promp
 policy:
   num_components: 5
   # full-rank quadratic surrogate over 14 parameters: 105 + 14 + 1 = 120 coefficients

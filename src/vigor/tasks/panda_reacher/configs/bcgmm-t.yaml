@@ -1,11 +1,6 @@
 # BC-GMM(T) on the Panda Reacher: the paper's settings
 # (appendix B.3, Table 7).
 # Training length is bc.epochs (passes over the demonstrations); `iterations` is not used by this method.
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 5
-  demonstrations: promp
 bc:
   layers: 3
   width: 64

@@ -1,11 +1,6 @@
 # VIGOR on the Panda Reacher: the paper's settings (Table 1, Table 2).
 iterations: 301
 descriptor: geometric
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 5
-  demonstrations: promp
 policy:
   num_components: 5
   samples_per_component: 1536

@@ -2,11 +2,6 @@
 # The original ran 31 recorded iterations x 10 policy updates = 310 updates.
 iterations: 310
 descriptor: geometric
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 5
-  demonstrations: promp
 policy:
   num_components: 5
   samples_per_component: 512

@@ -1,10 +1,5 @@
 # GAIL on the Planar Reacher: the paper's settings (appendix E.2, Table 8). Training length is
 # gail.total_timesteps (rounds of gail.n_steps x gail.num_envs PPO steps); `iterations` is not used.
-data:
-  num_train_contexts: 6
-  num_test_contexts: 6
-  demos_per_context: 5
-  demonstrations: promp
 env:
   frame_stack: 5
   target_encoding: true
