@@ -220,13 +220,24 @@ def test_reproduce_refuses_an_out_that_is_a_file(tmp_path):
 
 @pytest.mark.parametrize("where", ["inside-a-file", "png-is-a-folder"])
 def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
+    spec = load_spec(write_spec(tmp_path))
+    fake_done(spec.runs[0])
+    sweeps.record_spec(spec)
     (tmp_path / "file").write_text("x")
     out = tmp_path / "file" / "figures" if where == "inside-a-file" else tmp_path / "figures"
     if where == "png-is-a-folder":
         (out / "figure6.png").mkdir(parents=True)  # the figure's own file cannot be written
-    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(tmp_path), "--out", str(out))
+    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(spec.out), "--out", str(out))
     assert_one_line_error(result.returncode, result.stderr, "cannot write the figure there")
     assert str(out) in result.stderr
+
+
+def test_reproduce_from_a_folder_without_runs_is_one_line(tmp_path):
+    """An empty or unrelated --sweep-dir would draw an empty chart with exit status 0."""
+    (tmp_path / "unrelated.txt").write_text("x")
+    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(tmp_path), "--out", str(tmp_path / "f"))
+    assert_one_line_error(result.returncode, result.stderr, "holds none of the 70 runs of figure6")
+    assert not (tmp_path / "f").exists()
 
 
 # ------------------------------------------------------------------------------------------ damage

@@ -75,9 +75,15 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     made_by = recorded_spec(Path(sweep_dir)) if sweep_dir is not None else None
     spec = load_spec(made_by or FIGURE_SPECS.get(name, name), sweep_dir)
     folder = Path(out) if out is not None else spec.out / "figures"
+    done = summaries(spec)
+    started = (spec.out / ".sweep").exists() or any(run.directory.exists() for run in spec.runs)
+    if not done and not started:  # an empty chart with exit status 0 would hide a wrong folder
+        raise UserError(
+            f"{spec.out}: holds none of the {len(spec.runs)} runs of {spec.name}, so there is nothing to "
+            "draw (is it the output root of a sweep?)"
+        )
     with _writing(folder):
         folder.mkdir(parents=True, exist_ok=True)
-    done = summaries(spec)
     missing = [run.id for run in spec.runs if run.id not in done]
     figure = Figure(folder / f"{name}.png", folder / f"{name}.csv", missing)
     if name in FIGURE_SPECS:
