@@ -174,8 +174,9 @@ def check_memory(method: Method, limit: int | None) -> None:
         config = method.config
         raise UserError(
             f"{config.task}/{config.method}: needs about {needed / 2**30:.1f} GiB, more than the "
-            f"{limit / 2**30:.1f} GiB it may use (--max-memory, default 80% of the memory available); use "
-            "fewer samples, components or contexts (e.g. --set policy.samples_per_component=...)"
+            f"{limit / 2**30:.1f} GiB it may use (--max-memory, default {DEFAULT_MEMORY_FRACTION:.0%} of the "
+            "memory available); use fewer samples, components or contexts (e.g. --set "
+            "policy.samples_per_component=...)"
         )
 
 

@@ -381,11 +381,8 @@ class EnsembleDiscriminator(nn.Module):
             return self._member_by_member_mean_logits(x, chunk_size)
         E, C, k = self.head_weight.shape
         block = self._head_block()
-        padding = self.body.padding
-        steps = torch.arange(T, device=x.device).view(T, 1) - torch.arange(k, device=x.device) + padding
-        inside = (steps >= 0) & (steps < T)  # [s, j]
         # [s, e, j] in the column order of the tap products, with the member mean's 1/E folded in
-        window = inside.view(T, 1, k).expand(T, E, k).reshape(-1).float() / E
+        window = self._taps_inside(T).view(T, 1, k).expand(T, E, k).reshape(-1).float() / E
         total = torch.empty(N, device=x.device)
         for i in range(0, N, chunk_size):
             h = self.body(x[i : i + chunk_size], True, None)
@@ -393,17 +390,23 @@ class EnsembleDiscriminator(nn.Module):
             torch.mv(y, window, out=total[i : i + h.shape[0]])
         return total.double() + T * self.head_bias.double().mean()
 
+    def _taps_inside(self, T: int) -> torch.Tensor:
+        """``[T, k]`` bool: whether input step ``s`` reaches the zero-padded output through head tap ``j``,
+        i.e. whether the output step ``s - j + padding`` lies inside ``[0, T)``."""
+        k = self.head_weight.shape[2]
+        device = self.head_weight.device
+        out_step = (
+            torch.arange(T, device=device).view(T, 1) - torch.arange(k, device=device) + self.body.padding
+        )
+        return (out_step >= 0) & (out_step < T)
+
     def _step_summed_head(self, T: int) -> torch.Tensor:
         """``[E, T*C]``: member ``e``'s head taps summed per input step, ``V[e, s*C + c] = sum_j inside(s, j)
-        w_e[c, j]`` over the taps ``j`` through which step ``s`` reaches the (zero-padded) output. The summed
-        trajectory logit of member ``e`` is then ``h_e.view(B, T*C) @ V[e] + T * head_bias[e]``: one
-        matrix-vector product instead of the head convolution and the sum over steps."""
-        E, C, k = self.head_weight.shape
-        padding = self.body.padding
-        steps = torch.arange(T, device=self.head_weight.device)
-        # output step t = s - j + padding must lie inside [0, T)
-        out_step = steps.view(T, 1) - torch.arange(k, device=steps.device) + padding
-        inside = ((out_step >= 0) & (out_step < T)).to(self.head_weight.dtype)  # [s, j]
+        w_e[c, j]`` over the taps ``j`` through which step ``s`` reaches the output (:meth:`_taps_inside`).
+        The summed trajectory logit of member ``e`` is then ``h_e.view(B, T*C) @ V[e] + T * head_bias[e]``:
+        one matrix-vector product instead of the head convolution and the sum over steps."""
+        E, C, _ = self.head_weight.shape
+        inside = self._taps_inside(T).to(self.head_weight.dtype)
         return torch.einsum("sj,ecj->esc", inside, self.head_weight).reshape(E, T * C)
 
     def _member_by_member_mean_logits(self, x: torch.Tensor, chunk_size: int) -> torch.Tensor:

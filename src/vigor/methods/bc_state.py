@@ -42,6 +42,7 @@ from vigor.methods.state_action import (
     EnvConfig,
     env_options,
     envs,
+    estimated_observation_size,
     evaluate_splits_closed_loop,
     imitation_logger,
     mlp_parameters,
@@ -97,12 +98,10 @@ class StateBC(Method):
         env_options(config.env, task)
 
     def memory_bytes(self) -> int:
-        bc, task, data = self.config.bc, self.task, self.data
-        demos = data.expert_trajectories.shape[0] * data.expert_trajectories.shape[1]
-        inputs = task.num_steps * task.num_features + task.promp.num_dof + 2
+        bc, task = self.config.bc, self.task
         heads = bc.num_components * (2 * task.promp.num_dof + 1)
-        parameters = mlp_parameters(inputs, bc.layers, bc.width, heads)
-        return state_action_bytes(task, demos, (bc.noisy_replays + 1) * task.num_steps, parameters)
+        parameters = mlp_parameters(estimated_observation_size(task), bc.layers, bc.width, heads)
+        return state_action_bytes(task, self.data, (bc.noisy_replays + 1) * task.num_steps, parameters)
 
     def setup(self) -> None:
         config, bc = self.config, self.config.bc

@@ -54,6 +54,7 @@ from vigor.methods.state_action import (
     EnvConfig,
     env_options,
     envs,
+    estimated_observation_size,
     evaluate_splits_closed_loop,
     imitation_logger,
     mlp_parameters,
@@ -175,18 +176,16 @@ class Gail(Method):
         samples for the discriminator (observations twice, actions and done flags, float64, two copies
         while they are converted). Measured against peaks in benchmarks/memory_estimate.py."""
         gail, task = self.config.gail, self.task
-        observation = task.num_steps * task.num_features + task.promp.num_dof + 2
-        action = task.promp.num_dof
+        observation, action = estimated_observation_size(task), task.promp.num_dof
         hidden = (gail.policy_layers, gail.policy_width)
         parameters = (
             mlp_parameters(observation, *hidden, action) + action  # actor and its log std
             + mlp_parameters(observation, *hidden, 1)  # critic
             + mlp_parameters(observation + action, gail.discriminator_layers, gail.discriminator_width, 1)
         )  # fmt: skip
-        demos = self.data.expert_trajectories.shape[0] * self.data.expert_trajectories.shape[1]
         rollout = self.round_steps * (observation + action + 6) * 4
         samples = self.round_steps * (2 * observation + action + 1) * 8 * 2
-        return state_action_bytes(task, demos, task.num_steps, parameters) + rollout + samples
+        return state_action_bytes(task, self.data, task.num_steps, parameters) + rollout + samples
 
     def setup(self) -> None:
         from imitation.algorithms.adversarial.gail import GAIL

@@ -159,14 +159,21 @@ def evaluate_splits_closed_loop(
 LIBRARY_BYTES = 160 << 20
 
 
-def state_action_bytes(task: Task, demos: int, transitions_per_demo: int, parameters: int) -> int:
+def estimated_observation_size(task: Task) -> int:
+    """The observation size the memory estimates assume: every step's descriptors (the longest frame
+    stack), the joint state and the target encoding, at least the environment's for any options."""
+    return task.num_steps * task.num_features + task.promp.num_dof + 2
+
+
+def state_action_bytes(task: Task, data: ExperimentData, transitions_per_demo: int, parameters: int) -> int:
     """Estimated working memory of a state-action method: its libraries, the networks' ``parameters``
     with their gradients and Adam's two moments (float32, 4 copies) and, while a checkpoint is written,
     two serialised copies of parameters and moments (torch's buffer and the framed file content), and
-    the transitions (float32 observations of ``T x F`` descriptors and actions, twice: imitation's arrays
-    and torch's copy). Measured against peaks in benchmarks/memory_estimate.py."""
-    observation = task.num_steps * task.num_features + task.promp.num_dof + 2
-    transitions = demos * transitions_per_demo * (observation + task.promp.num_dof) * 4 * 2
+    the transitions of every demonstration of ``data`` (float32 observations and actions, twice:
+    imitation's arrays and torch's copy). Measured against peaks in benchmarks/memory_estimate.py."""
+    demos = data.expert_trajectories.shape[0] * data.expert_trajectories.shape[1]
+    step = estimated_observation_size(task) + task.promp.num_dof
+    transitions = demos * transitions_per_demo * step * 4 * 2
     return LIBRARY_BYTES + (4 + 2 * 3) * 4 * parameters + transitions
 
 
