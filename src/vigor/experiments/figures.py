@@ -76,8 +76,12 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     spec = load_spec(made_by or FIGURE_SPECS.get(name, name), sweep_dir)
     folder = Path(out) if out is not None else spec.out / "figures"
     done = summaries(spec)
-    started = (spec.out / ".sweep").exists() or any(run.directory.exists() for run in spec.runs)
-    if not done and not started:  # an empty chart with exit status 0 would hide a wrong folder
+    # an empty chart with exit status 0 would hide a wrong folder (looked for only when nothing is done)
+    if (
+        not done
+        and not (spec.out / ".sweep").exists()
+        and not any(run.directory.exists() for run in spec.runs)
+    ):
         raise UserError(
             f"{spec.out}: holds none of the {len(spec.runs)} runs of {spec.name}, so there is nothing to "
             "draw (is it the output root of a sweep?)"
