@@ -25,9 +25,12 @@ def test_threads_come_from_the_option_then_the_variable_then_the_cores(monkeypat
     monkeypatch.setenv(THREADS_VARIABLE, " 4,2 ")  # OpenMP's nested form: the outer level
     assert thread_count() == 4
     monkeypatch.delenv(THREADS_VARIABLE)
+    monkeypatch.delenv("SLURM_CPUS_PER_TASK", raising=False)
     assert thread_count() == available_cores()
     if hasattr(os, "sched_getaffinity"):
         assert available_cores() == len(os.sched_getaffinity(0))
+    monkeypatch.setenv("SLURM_CPUS_PER_TASK", "3")  # a Slurm job: its allocation, not the node's cores
+    assert available_cores() == 3 and thread_count() == 3
 
 
 @pytest.mark.parametrize("text", ["0", "-1", "two", "1.5", "100000"])

@@ -12,7 +12,11 @@ THREADS_VARIABLE = "OMP_NUM_THREADS"
 
 
 def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity, which Slurm and taskset restrict)."""
+    """The cores this process may run on: inside a Slurm job its ``SLURM_CPUS_PER_TASK`` (a node without
+    CPU binding shows every core in the affinity), else its CPU affinity (which taskset restricts)."""
+    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "").strip()
+    if slurm.isdigit() and int(slurm) > 0:
+        return int(slurm)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # macOS, Windows

@@ -23,7 +23,6 @@ from typing import Any
 from vigor.errors import RunInterrupted, UserError
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
 from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_spec, todo
-from vigor.machine import THREADS_VARIABLE
 from vigor.runtime import configure_threads
 
 #: Defaults of the Slurm settings (a spec's ``slurm`` mapping and the command line override them).
@@ -44,9 +43,7 @@ class SweepJob:
         self.spec_file, self.out, self.run_id = Path(spec_file), Path(out), run_id
 
     def __call__(self) -> str:
-        # the job's CPUs (cpus_per_task) rather than the node's cores, unless OMP_NUM_THREADS says otherwise
-        cpus = os.environ.get("SLURM_CPUS_PER_TASK", "")
-        configure_threads(int(cpus) if cpus.isdigit() and not os.environ.get(THREADS_VARIABLE) else None)
+        configure_threads()  # the job's cpus_per_task (vigor.machine.available_cores)
         spec = load_spec(self.spec_file, self.out)
         run = next(run for run in spec.runs if run.id == self.run_id)
         try:
