@@ -35,7 +35,7 @@ import os
 import pickle
 import warnings
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,8 @@ from vigor.errors import UserError
 
 CHECKPOINT = "state.pt"
 LOCK = ".lock"
+#: The first column of every table: ``iteration`` (metrics, timings) or ``epoch`` (reward learning).
+INDEX_COLUMNS = ("iteration", "epoch")
 _HELD_LOCKS: set[str] = set()  #: run directories whose lock this process holds
 
 
@@ -56,20 +58,44 @@ _HELD_LOCKS: set[str] = set()  #: run directories whose lock this process holds
 CHECKPOINT_MAGIC = b"vigor-checkpoint sha256 "
 
 
+#: The length of that header line (the digest is 64 hex digits).
+CHECKPOINT_HEADER_BYTES = len(CHECKPOINT_MAGIC) + 64 + 1
+
+
+def _digest_header(payload: bytes | memoryview) -> bytes:
+    return CHECKPOINT_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n"
+
+
 def framed_checkpoint(payload: bytes) -> bytes:
     """The file content of a checkpoint: the digest header line, then ``payload`` (torch's bytes)."""
-    return CHECKPOINT_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    return _digest_header(payload) + payload
 
 
-def checkpoint_payload(data: bytes) -> bytes:
-    """The payload of a checkpoint file's content; ``ValueError`` when the header is missing or the
-    digest does not match (a damaged, truncated or foreign file)."""
-    header, newline, payload = data.partition(b"\n")
-    if not header.startswith(CHECKPOINT_MAGIC) or not newline:
+def framed_checkpoint_buffer(save: Callable[[io.BytesIO], None]) -> io.BytesIO:
+    """A buffer holding a checkpoint file's content, with ``save(buffer)`` writing the payload: the header
+    is reserved before the payload and filled in place, so that the payload is never copied (a checkpoint
+    of a large network is held once in memory, not twice)."""
+    buffer = io.BytesIO()
+    buffer.write(bytes(CHECKPOINT_HEADER_BYTES))
+    save(buffer)
+    with buffer.getbuffer() as view:
+        header = _digest_header(view[CHECKPOINT_HEADER_BYTES:])
+    buffer.seek(0)
+    buffer.write(header)
+    return buffer
+
+
+def check_checkpoint_digest(header: bytes, payload: bytes) -> None:
+    """``ValueError`` unless ``header`` (a checkpoint file's first :data:`CHECKPOINT_HEADER_BYTES`) is the
+    digest header line of ``payload`` (the rest of the file): a damaged, truncated or foreign file."""
+    if (
+        len(header) != CHECKPOINT_HEADER_BYTES
+        or not header.startswith(CHECKPOINT_MAGIC)
+        or header[-1:] != b"\n"
+    ):
         raise ValueError("no vigor digest header")
-    if hashlib.sha256(payload).hexdigest().encode() != header[len(CHECKPOINT_MAGIC) :]:
+    if _digest_header(payload) != header:
         raise ValueError("its sha256 digest does not match its content")
-    return payload
 
 
 def checkpoint_problem(state: dict[str, Any]) -> str | None:
@@ -182,7 +208,7 @@ class RunDirectory:
             return [], []
         header, rows = lines[0], lines[1:]
         # every table starts with its integer index (iteration, or epoch for reward learning)
-        if not header or not all(header) or len(set(header)) != len(header):
+        if not header or header[0] not in INDEX_COLUMNS or not all(header) or len(set(header)) != len(header):
             raise self.damaged(name, "damaged header (delete the file to start the table anew)")
         for number, row in enumerate(rows, start=2):
             if len(row) != len(header) or not row[0].lstrip("-").isdigit():
@@ -238,10 +264,10 @@ class RunDirectory:
         as it was."""
         import torch  # only the checkpoints need it (module docstring)
 
-        buffer = io.BytesIO()
-        torch.save(state, buffer)
+        buffer = framed_checkpoint_buffer(lambda into: torch.save(state, into))
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        self._write_atomically(self.checkpoints / CHECKPOINT, framed_checkpoint(buffer.getvalue()))
+        with buffer.getbuffer() as content:
+            self._write_atomically(self.checkpoints / CHECKPOINT, content)
 
     def load_checkpoint(self) -> dict[str, Any] | None:
         """The last checkpoint (None when there is none), its digest verified; only tensors and plain
@@ -252,7 +278,9 @@ class RunDirectory:
         if not file.exists():
             return None
         try:
-            payload = checkpoint_payload(file.read_bytes())
+            with open(file, "rb") as handle:  # two reads: the payload is held once
+                header, payload = handle.read(CHECKPOINT_HEADER_BYTES), handle.read()
+            check_checkpoint_digest(header, payload)
         except ValueError as error:
             raise UserError(f"{file}: damaged checkpoint ({error})") from None
         except OSError as error:
