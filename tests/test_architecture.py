@@ -13,16 +13,18 @@ MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
 #: Function-level imports of project modules that are allowed, each deferring heavy dependencies:
 #: vigor.envs needs the `baselines` extra (gymnasium, Stable-Baselines3, imitation), which the state-action
-#: methods use and nothing else of the core may import; a sweep spec and the runs' states resolve configs
-#: through vigor.runner (the methods and tasks: torch, matplotlib, MuJoCo) only when a run's config is
-#: needed, so `vigor sweep status` reads a spec and the run directories without them; the registry
+#: methods use and nothing else of the core may import; a sweep trains its runs through vigor.runner (the
+#: methods and tasks: torch, matplotlib, MuJoCo) only when it runs one, so `vigor sweep status` and
+#: `--dry-run` read a spec and the run directories without them; vigor.settings resolves configs without
+#: the tasks' packages, importing one only for a task from elsewhere (registered or an entry point); the
+#: registry
 #: vigor.methods.METHODS imports a method's module when the method is first looked up (EM+D-REX's imports
 #: scikit-learn, which no other method needs), and vigor.tasks.TASKS a task's package (the Box Pusher's
 #: imports MuJoCo and scipy). Issue 22.
 DEFERRED_IMPORTS: frozenset[tuple[str, str]] = frozenset(
     {
         ("vigor.methods.state_action", "vigor.envs"),
-        ("vigor.experiments.spec", "vigor.runner"),
+        ("vigor.settings", "vigor.tasks"),
         ("vigor.experiments.sweep", "vigor.runner"),
         *(
             ("vigor.methods", f"vigor.methods.{m}")

@@ -19,6 +19,7 @@ from vigor import names
 from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import save_dataset
 from vigor.methods import METHODS
+from vigor.settings import BUILTIN_TASK_FACTS, METHOD_SECTIONS, TaskFacts
 from vigor.tasks import BUILTIN_SPECS, TASKS, get_task
 
 HEAVY = ("torch", "sklearn", "matplotlib", "mujoco", "gymnasium")
@@ -80,25 +81,31 @@ def test_sweep_status_of_a_spec_naming_an_unknown_task_or_method_is_one_line(tmp
         assert len(errors) == 1 and str(spec) in errors[0] and value in errors[0]
 
 
-def test_dry_run_imports_the_methods_to_check_the_configs_and_nothing_they_only_train_with(tmp_path):
-    """The dry run checks every run's config (a bad key fails before a sweep starts), which imports the
-    methods' modules (their config sections live there: torch, matplotlib); EM+D-REX's EM fit
-    (scikit-learn), the Box Pusher (MuJoCo) and the state-action environments (gymnasium) are not needed."""
+def test_dry_run_checks_every_config_without_heavy_modules(tmp_path):
+    """The dry run resolves and checks every run's config (a bad key fails before a sweep starts) from
+    vigor.settings, which knows the methods' sections and the built-in tasks' facts without importing them."""
     status, loaded, output = run(
         "sweep", "figure6", "--dry-run", "--out", str(tmp_path / "sweep"), cwd=tmp_path
     )
     assert status == 0, output
     assert "figure6: 70 runs, 70 to do" in " ".join(output.split())
-    assert not loaded & {"sklearn", "mujoco", "gymnasium"}
+    assert loaded == set()
+    spec = tmp_path / "bad.yaml"
+    grid = {"tasks": ["panda-reacher"], "methods": ["vigor"], "set": ["policy.samples_per_component=100"]}
+    spec.write_text(yaml.safe_dump({"name": "bad", "out": str(tmp_path / "out"), "grids": [grid]}))
+    status, loaded, output = run("sweep", str(spec), "--dry-run", cwd=tmp_path)  # a check against the task
+    errors = [line for line in output.splitlines() if line.startswith("error:")]
+    assert status == 2 and loaded == set() and len(errors) == 1 and "quadratic surrogate of 48" in errors[0]
 
 
-@pytest.mark.parametrize("method", ["vigor", "drex"])
-def test_settings_imports_only_the_method_and_task_it_lists(tmp_path, method):
-    """A method's config sections live with its code (torch); scikit-learn (EM+D-REX's EM fit), MuJoCo
-    (the Box Pusher) and gymnasium (the state-action environments) are not needed to list them."""
-    status, loaded, output = run("settings", "planar-reacher", "--method", method, cwd=tmp_path)
-    assert status == 0 and "policy.num_components" in output
-    assert not loaded & {"sklearn", "mujoco", "gymnasium"}
+@pytest.mark.parametrize(
+    ("task", "method"), [("planar-reacher", method) for method in names.METHODS]
+    + [(task, "gail") for task in names.BUILTIN_TASKS[1:]],
+)  # fmt: skip
+def test_settings_imports_no_heavy_module(tmp_path, task, method):
+    status, loaded, output = run("settings", task, "--method", method, cwd=tmp_path)
+    assert status == 0 and "evaluation.samples_per_component" in output
+    assert loaded == set()
 
 
 def test_demos_show_imports_only_what_it_computes_and_draws(tmp_path):
@@ -124,3 +131,13 @@ def test_the_names_agree_with_the_registries():
     assert tuple(TASKS)[: len(names.BUILTIN_TASKS)] == names.BUILTIN_TASKS
     assert tuple(METHODS) == names.METHODS
     assert all(METHODS[name].name == name for name in names.METHODS)
+    assert tuple(METHOD_SECTIONS) == names.METHODS
+
+
+@pytest.mark.parametrize("task", names.BUILTIN_TASKS)
+def test_the_builtin_task_facts_are_the_tasks(task):
+    """vigor.settings checks configs against facts it knows without importing the task: they must be the
+    task's own, for every descriptor variant."""
+    facts = BUILTIN_TASK_FACTS[task]
+    for descriptor in facts.descriptors:
+        assert TaskFacts.of(get_task(task, descriptor), TASKS[task].configs) == facts

@@ -98,12 +98,13 @@ def test_a_task_declares_its_data_layout_once(task: str) -> None:
     """Only the task's configs/data.yaml holds a data section, and every method resolves to it."""
     from vigor.config import read_yaml
     from vigor.methods import METHODS as ALL_METHODS
+    from vigor.settings import task_facts
     from vigor.tasks import task_spec
 
     spec = task_spec(task)
     with_data = sorted(path.name for path in spec.configs.glob("*.yaml") if "data" in read_yaml(path))
     assert with_data == ["data.yaml"]
-    layout = read_yaml(spec.data_file())["data"]
+    layout = read_yaml(task_facts(task).config_file("data"))["data"]
     for method in ALL_METHODS:
         data = resolve_config(task, method).data
         assert {key: getattr(data, key) for key in layout} == layout, method
@@ -150,13 +151,14 @@ def test_a_misplaced_data_section_is_one_line(tmp_path, monkeypatch, file, text,
     import dataclasses
     import shutil
 
-    from vigor import runner
+    from vigor import settings
     from vigor.tasks import task_spec
 
     spec = task_spec("planar-reacher")
     configs = tmp_path / "configs"
     shutil.copytree(spec.configs, configs)
     (configs / file).write_text(text)
-    monkeypatch.setattr(runner, "task_spec", lambda name: dataclasses.replace(spec, configs=configs))
+    facts = dataclasses.replace(settings.task_facts("planar-reacher"), configs=configs)
+    monkeypatch.setattr(settings, "task_facts", lambda name: facts)
     with pytest.raises(UserError, match=problem):
         resolve_config("planar-reacher", "vigor")

@@ -11,8 +11,9 @@ import pytest
 import torch
 from torch import nn
 
-from vigor.discriminator import DiscriminatorEnsemble, EnsembleDiscriminator, interleave_order
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.nets import EnsembleDiscriminator
+from vigor.discriminator.training import DiscriminatorEnsemble, interleave_order
 from vigor.errors import UserError
 from vigor.optim import Adam
 

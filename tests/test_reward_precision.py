@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from vigor.discriminator import DiscriminatorEnsemble, nets
+from vigor.discriminator import nets
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import fit_quadratic_surrogate, more_step
 from vigor.tasks import get_task, task_spec

@@ -132,11 +132,13 @@ def test_the_schema_keeps_what_it_checks(tmp_path):
 def test_a_spec_resolves_one_config_per_group_of_runs(tmp_path, monkeypatch):
     """Runs that differ in their seed alone share one resolution, and their configs are what resolving
     each on its own gives; two variants of the same overrides share theirs."""
-    import vigor.runner
+    import vigor.experiments.spec
 
     calls = []
-    resolve = vigor.runner.resolve_config
-    monkeypatch.setattr(vigor.runner, "resolve_config", lambda *a, **k: calls.append(a) or resolve(*a, **k))
+    resolve = vigor.experiments.spec.resolve_config
+    monkeypatch.setattr(
+        vigor.experiments.spec, "resolve_config", lambda *a, **k: calls.append(a) or resolve(*a, **k)
+    )
     variants = {"default": [], "same": [], "three": ["iterations=3"]}
     grid = {"tasks": ["planar-reacher", "panda-reacher"], "methods": ["vigor", "bc-t"], "seeds": [0, 4, 9],
             "variants": variants}  # fmt: skip
@@ -176,16 +178,14 @@ def fake_done(run, summary: dict | None = None) -> None:
 
 
 def test_done_runs_of_a_group_read_one_config_in_full(tmp_path, monkeypatch):
-    import vigor.runner
-
     spec = load_spec(write_spec(tmp_path, grid={"seeds": [0, 1, 2, 3]}))
     for run in spec.runs:
         fake_done(run)
     edited = spec.runs[3].directory / "config.yaml"
     edited.write_text(re.sub(r"(?m)^iterations: \d+$", "iterations: 7", edited.read_text()))  # valid, other
     reads = []
-    read = vigor.runner.read_run_config
-    monkeypatch.setattr(vigor.runner, "read_run_config", lambda d: reads.append(d) or read(d))
+    read = sweeps.read_run_config
+    monkeypatch.setattr(sweeps, "read_run_config", lambda d: reads.append(d) or read(d))
     spec = load_spec(spec.file)
     assert sweeps.states(spec) == {run.id: "done" for run in spec.runs[:3]} | {spec.runs[3].id: "stale"}
     assert len(reads) == 2  # the group's first run and the edited one

@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 import torch
 
-from vigor.discriminator import DiscriminatorEnsemble
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.errors import UserError
 from vigor.runtime import flush_denormals
 

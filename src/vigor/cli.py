@@ -114,9 +114,8 @@ def train(
     """Train METHOD on TASK and write a run directory (config, metrics, summary, checkpoints, plots)."""
     _threads(threads)
     from vigor.config import apply_overrides
-    from vigor.runner import packaged_config, read_run_config, resolve_config
     from vigor.runs import RunDirectory
-    from vigor.tasks import task_spec
+    from vigor.settings import packaged_config, read_run_config, resolve_config, task_facts
 
     _check_arguments(method=method, demos=demos, out=out, resume=resume)
     if resume is not None:
@@ -141,7 +140,7 @@ def train(
             raise UserError("name the TASK to train on, or --resume a run directory")
         method = "vigor" if method is None else method
         resolved = resolve_config(
-            task_spec(task).name, method, config, set_, seed=seed, iterations=iterations,
+            task_facts(task).name, method, config, set_, seed=seed, iterations=iterations,
             data={"demos": demos} if demos not in (None, "builtin") else None,
         )  # fmt: skip
         if packaged_config(task, method) is None:
@@ -212,8 +211,7 @@ def settings(
 ) -> None:
     """List every setting of METHOD on TASK: its type, the values it accepts, and the resolved value."""
     from vigor.config import settings_table
-    from vigor.runner import resolve_config
-    from vigor.tasks import get_task
+    from vigor.settings import resolve_config, task_facts
 
     table = Table(title=f"settings of {method} on {task} (--set key=value)")
     for column in ("key", "type", "valid values", "value"):
@@ -221,7 +219,7 @@ def settings(
     resolved = resolve_config(task, method)
     for key, kind, valid, value in settings_table(resolved):
         if key == "descriptor":
-            kind, valid = "choice", ", ".join(get_task(task).descriptor_variants)
+            kind, valid = "choice", ", ".join(task_facts(task).descriptors)
         table.add_row(key, kind, valid, value)
     Console(width=None if sys.stdout.isatty() else 160).print(table)
 

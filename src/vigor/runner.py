@@ -1,11 +1,6 @@
-"""What ``vigor train``, ``vigor evaluate`` and ``vigor plot`` do, as library functions.
-
-Config resolution, in order (later wins): each section's dataclass defaults, the task's data layout
-(``vigor/tasks/<task>/configs/data.yaml``: the ``data`` section every method of the task shares), the task's
-packaged config of the method (``configs/<method>.yaml``: the paper's tables; it holds no ``data``), a user
-``--config`` file, the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value
-is checked when it is set and the method's own checks run once the config is complete, so bad settings
-fail before any work starts. The resolved config is saved as ``config.yaml`` in every run directory.
+"""What ``vigor train``, ``vigor evaluate`` and ``vigor plot`` do, as library functions; the config
+resolution they start from is :mod:`vigor.settings`' (re-exported here: :func:`resolve_config`,
+:func:`read_run_config`).
 
 Example::
 
@@ -20,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from vigor.config import Config, apply_overrides, build_config, check_sections, parse_set, read_yaml
+from vigor.config import Config, apply_overrides
 from vigor.demos import load_demos
 from vigor.demos.split import ExperimentData, split_data
 from vigor.errors import UserError
@@ -30,77 +25,9 @@ from vigor.methods.driver import Method, ProgressCallback, evaluate_checkpoint
 from vigor.methods.driver import train as run_method
 from vigor.runs import RunDirectory
 from vigor.runtime import available_memory_bytes, resident_bytes
-from vigor.tasks import get_task, task_spec
+from vigor.settings import read_run_config, resolve_config
+from vigor.tasks import get_task
 from vigor.tasks.base import Task
-
-
-def packaged_config(task: str, method: str) -> Path | None:
-    """The task's packaged config file of ``method`` (None when the task ships none: then every section's
-    defaults apply, which are the Planar Reacher's paper values)."""
-    return task_spec(task).config_file(method)
-
-
-def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
-    """The task's data layout, then its packaged config of ``method``, each with its source for error
-    messages. The layout holds only the ``data`` section and a method's config none, so that every method
-    of a task sees the same train/test split for a seed (``--config`` or ``--set`` may still change it)."""
-    spec, layers = task_spec(task), []
-    data, packaged = spec.data_file(), packaged_config(task, method)
-    if data is not None:
-        values, where = read_yaml(data), f"packaged {task}/configs/{data.name}"
-        if set(values) - {"data"}:
-            raise UserError(
-                f"{where}: holds only the data section, not {', '.join(sorted(set(values) - {'data'}))}"
-            )
-        layers.append((values, where))
-    if packaged is not None:
-        values, where = read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"
-        if "data" in values:
-            raise UserError(
-                f"{where}: a method's config holds no data section (the task's is configs/data.yaml)"
-            )
-        layers.append((values, where))
-    return layers
-
-
-def resolve_config(
-    task: str,
-    method: str = "vigor",
-    config_file: Path | str | None = None,
-    overrides: list[str] | None = None,
-    **flags: Any,
-) -> Config:
-    """The resolved config of a run of ``method`` on ``task`` (module docstring); ``UserError`` naming
-    the source and key of the first bad value."""
-    sections = method_class(method).sections
-    layers = packaged_layers(task, method)
-    if config_file is not None:
-        layers.append((read_yaml(Path(config_file)), str(config_file)))
-    layers.append((parse_set(overrides or []), "--set"))
-    layers.append(({k: v for k, v in flags.items() if v is not None}, "command line"))
-    config = build_config(task, method, sections, layers)
-    check_config(config, "settings")
-    return config
-
-
-def check_config(config: Config, source: str) -> None:
-    """The checks between fields and against the task (descriptor variant, surrogate samples, ...)."""
-    check_sections(config, source)
-    method_class(config.method).check_config(config, get_task(config.task, config.descriptor))
-
-
-def read_run_config(run: RunDirectory) -> Config:
-    """The resolved config a run directory was started with."""
-    values = run.read_config_values()
-    where = str(run.path / "config.yaml")
-    task, method = values.get("task"), values.get("method")
-    if not isinstance(task, str) or not isinstance(method, str):
-        raise run.damaged("config.yaml", "names no task and method")
-    values = {k: v for k, v in values.items() if k != "vigor_version"}
-    sections = method_class(method).sections
-    config = build_config(task_spec(task).name, method, sections, [(values, where)])
-    check_config(config, where)
-    return config
 
 
 def prepare(config: Config) -> tuple[Task, ExperimentData]:
@@ -191,3 +118,9 @@ def evaluate_run(
     task, data = prepare(config)
     splits = evaluate_checkpoint(method_class(config.method)(config, task, data), run)
     return config, task, data, splits
+
+
+__all__ = [
+    "DEFAULT_MEMORY_FRACTION", "MAX_MEMORY_VARIABLE", "check_memory", "estimated_peak_bytes", "evaluate_run",
+    "memory_limit_bytes", "prepare", "read_run_config", "resolve_config", "train",
+]  # fmt: skip

@@ -25,12 +25,12 @@ non-empty paths; seeds are whole numbers from 0 to 2^32 - 1; ``set`` and the var
 
 A run's directory is ``OUT/<task>/<method>/<variant>/seed<seed>``: its coordinates, so the same spec always
 names the same directories. The runs that differ in their seed alone form a :class:`RunGroup`, whose config
-resolves (:func:`vigor.runner.resolve_config`) once: the seed is the last layer of a resolution and no
-check depends on it, so a run's config is its group's with its seed. ``load_spec`` resolves every group, so
-a bad key or value fails before anything starts, naming the spec file; a spec that is only read
-(``load_spec(..., resolve=False)``: ``vigor sweep status``) checks its structure and names alone, and a
-group resolves when one of its runs' configs is first asked for: resolving imports the methods and tasks
-(torch and more), which the runs' states mostly do not need.
+resolves (:func:`vigor.settings.resolve_config`, which imports neither torch nor the methods and tasks of
+this package) once: the seed is the last layer of a resolution and no check depends on it, so a run's
+config is its group's with its seed. ``load_spec`` resolves every group, so a bad key or value fails before
+anything starts, naming the spec file; a spec that is only read (``load_spec(..., resolve=False)``: ``vigor
+sweep status``) checks its structure and names alone, and a group resolves when one of its runs' configs is
+first asked for.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 from vigor import names
 from vigor.config import parse_set, quote, read_yaml
 from vigor.errors import UserError
+from vigor.settings import resolve_config
 
 if TYPE_CHECKING:
     from vigor.config import Config
@@ -96,8 +97,6 @@ class RunGroup:
     def config(self, seed: int) -> Config:
         """The resolved config of the group's run of ``seed`` (the packaged config of its method, then
         its overrides)."""
-        from vigor.runner import resolve_config  # the methods and tasks: only when a config is needed
-
         demos = {"demos": self.demos} if self.demos != "builtin" else None
         return resolve_config(self.task, self.method, overrides=list(self.overrides), seed=seed, data=demos)
 

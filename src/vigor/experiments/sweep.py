@@ -46,6 +46,7 @@ from vigor.errors import RunInterrupted, UserError
 from vigor.experiments.spec import SweepRun, SweepSpec
 from vigor.machine import THREADS_VARIABLE, WAIT_POLICY_VARIABLE, available_cores
 from vigor.runs import LOCK, RunDirectory
+from vigor.settings import read_run_config
 
 State = Literal["done", "stale", "running", "failed", "damaged", "resumable", "pending"]
 STATES: tuple[State, ...] = ("done", "running", "resumable", "failed", "damaged", "stale", "pending")
@@ -215,7 +216,7 @@ def _logged(run: SweepRun) -> str:
 def same_config(directory: RunDirectory, run: SweepRun) -> bool:
     """Whether the run directory was started with ``run``'s resolved config.
 
-    The first run of a group reads and checks its ``config.yaml`` (:func:`vigor.runner.read_run_config`);
+    The first run of a group reads and checks its ``config.yaml`` (:func:`vigor.settings.read_run_config`);
     one that holds the group's config records its text with the seed line masked, and a later run whose
     file has that text and its own seed holds the same config with its seed (a group's runs differ in
     the seed alone), without reading it again. Any other text is read and compared in full.
@@ -224,8 +225,6 @@ def same_config(directory: RunDirectory, run: SweepRun) -> bool:
     group = run.group
     if text is not None and group is not None and text in group.config_texts:
         return True
-    from vigor.runner import read_run_config  # the methods and tasks, for a started run only
-
     try:
         same = read_run_config(directory).to_dict() == run.resolved_values
     except UserError:

@@ -27,19 +27,15 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
 import torch
 
-from vigor.config import Config, Range
 from vigor.errors import UserError
 from vigor.evaluation import PolicyEvaluation
 from vigor.methods.driver import Method, RunClock
 from vigor.methods.state_action import (
-    ActionChoice,
-    EnvConfig,
     env_options,
     envs,
     estimated_observation_size,
@@ -50,7 +46,6 @@ from vigor.methods.state_action import (
 )
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything
-from vigor.tasks.base import Task
 
 #: Metrics rows per run.
 LOG_BLOCKS = 30
@@ -58,44 +53,11 @@ LOG_BLOCKS = 30
 NOISE_STREAM = 0xDA27
 
 
-@dataclass
-class StateBCConfig:
-    """BC(S) and BC-GMM(S): an MLP from the observation to a Gaussian (mixture) over the action."""
-
-    layers: Annotated[int, Range(0, 64)] = 2
-    width: Annotated[int, Range(1, 65_536)] = 64
-    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(S); mixture components for BC-GMM(S)
-    train_mixture_weights: bool = False  #: BC-GMM(S): learn the categorical weights (else uniform)
-    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
-    batch_size: Annotated[int, Range(1, 1_000_000)] = 128  #: at most the number of transitions
-    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
-    #: the initial log standard deviation of the Gaussians (SB3's log_std_init; normalised action units)
-    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
-    epochs: Annotated[int, Range(1, 100_000_000)] = 3000  #: passes over the expert transitions
-    #: noise injection (DART, not the paper's): noisy replays of each demonstration by a tracking expert
-    noisy_replays: Annotated[int, Range(0, 10_000)] = 0
-    noise_std: Annotated[float, Range(0.0, 10.0)] = 0.1  #: their action noise (normalised action units)
-    actions: ActionChoice = "sample"  #: evaluation: draw actions from the Gaussians, or take their means
-
-
 class StateBC(Method):
     """BC(S): a diagonal-Gaussian SB3 policy cloned from the expert transitions (module docstring)."""
 
     name = "bc-s"
-    sections = {"bc": StateBCConfig, "env": EnvConfig}
     progress_unit = "epochs"
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        if cls is StateBC and config.bc.num_components != 1:
-            raise UserError(
-                f"bc.num_components={config.bc.num_components}: BC(S) has one Gaussian; use bcgmm-s"
-            )
-        if config.bc.noisy_replays and config.bc.noise_std == 0:
-            raise UserError(
-                f"bc.noisy_replays={config.bc.noisy_replays} with bc.noise_std=0: replays without noise"
-            )
-        env_options(config.env, task)
 
     def memory_bytes(self) -> int:
         bc, task = self.config.bc, self.task

@@ -41,12 +41,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated
 
 import numpy as np
 import torch
 
-from vigor.config import Config, Range
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
 from vigor.methods.driver import Method
@@ -54,29 +52,11 @@ from vigor.optim import Adam
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.mdn import MixtureDensityMLP
 from vigor.runtime import PhaseTimer, flush_denormals, seed_everything
-from vigor.tasks.base import Task
+from vigor.settings import TrajectoryBCConfig
 
 #: Metrics rows per run (at most ``MAX_LOG_EPOCHS`` epochs per block).
 LOG_BLOCKS = 30
 MAX_LOG_EPOCHS = 1000
-
-
-@dataclass
-class TrajectoryBCConfig:
-    """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
-    over ProMP weights."""
-
-    layers: Annotated[int, Range(0, 64)] = 4
-    width: Annotated[int, Range(1, 65_536)] = 256
-    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(T); mixture components for BC-GMM(T)
-    train_mixture_weights: bool = False  #: BC-GMM(T): learn the categorical weights (else uniform)
-    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
-    batch_size: Annotated[int, Range(1, 1_000_000)] = 4  #: at most the number of demonstrations
-    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
-    epochs: Annotated[int, Range(1, 100_000_000)] = 30000  #: passes over the demonstrations (upper bound)
-    patience: Annotated[int, Range(0, 100_000_000)] = (
-        0  #: epochs without a better loss before stopping (0: never)
-    )
 
 
 def check_bc_config(bc: TrajectoryBCConfig, num_examples: int) -> None:
@@ -253,15 +233,7 @@ class TrajectoryBC(Method):
     """BC(T): per context one Gaussian over ProMP weights from an MLP of the context (module docstring)."""
 
     name = "bc-t"
-    sections = {"bc": TrajectoryBCConfig}
     progress_unit = "epochs"
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        if cls is TrajectoryBC and config.bc.num_components != 1:
-            raise UserError(
-                f"bc.num_components={config.bc.num_components}: BC(T) has one Gaussian; use bcgmm-t"
-            )
 
     def setup(self) -> None:
         config, task = self.config, self.task
@@ -283,9 +255,9 @@ class TrajectoryBC(Method):
 
     def memory_bytes(self) -> int:
         """The network's float32 parameters with their gradient and Adam's two moments (4 copies; a fifth,
-        the early-stopping snapshot, with ``bc.patience``), and while a checkpoint is written three more of
-        parameters, moments and snapshot each (the state's clones, torch's serialised buffer, the framed
-        file content). The demonstrations and the evaluation are small. Measured against peaks in
+        the early-stopping snapshot, with ``bc.patience``), and while a checkpoint is written two more of
+        parameters, moments and snapshot each (the state's clones and the file's content, built in
+        place). The demonstrations and the evaluation are small. Measured against peaks in
         benchmarks/memory_estimate.py."""
         bc, task = self.config.bc, self.task
         context_dim = math.prod(self.data.contexts.shape[1:])
@@ -298,7 +270,7 @@ class TrajectoryBC(Method):
             bc.train_mixture_weights,
         )
         snapshot = 1 if bc.patience else 0
-        return 4 * parameters * (4 + snapshot + 3 * (3 + snapshot))
+        return 4 * parameters * (4 + snapshot + 2 * (3 + snapshot))
 
     def finished(self, iteration: int) -> bool:
         return self.trainer.done

@@ -37,23 +37,21 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
 
 import numpy as np
 import torch
 
-from vigor.config import Config, Range
+from vigor.config import Config
 from vigor.demos.split import ExperimentData
-from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
 from vigor.methods.driver import Method, RunClock, interrupted, provenance
 from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
-from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import check_surrogate_samples, update_components
+from vigor.policy.more import update_components
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything, stop_requested
+from vigor.settings import DrexConfig
 from vigor.tasks.base import Task
 
 #: EM's variance floor (scikit-learn's ``reg_covar``): a component fitted to a single demonstration has
@@ -66,24 +64,6 @@ REWARD_CHECKPOINT_EVERY_S = 300.0
 #: The run directory's per-epoch record of reward learning (see :meth:`RankingRewardEnsemble.fit`).
 REWARD_LEARNING_CSV = "reward_learning.csv"
 NO_WEIGHTS = "EM+D-REX fits its EM mixtures to the demonstrations' ProMP weights, and this dataset has none"
-
-
-@dataclass
-class DrexConfig:
-    """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
-    reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
-    ``reward_alpha * R(O) - log q(w)``."""
-
-    em_components: Annotated[int, Range(1, 256)] = 3  #: EM mixture components per training context
-    base_noise: Annotated[float, Range(0.0, 1e6, low_open=True)] = 0.3  #: covariance multiplier, lowest level
-    noise_levels: Annotated[int, Range(2, 1000)] = (
-        5  #: levels: multipliers linspace(1, max_noise_multiplier, L)
-    )
-    max_noise_multiplier: Annotated[float, Range(1.0, 1e6)] = 5.0
-    num_samples: Annotated[int, Range(2, 10_000_000)] = (
-        8192  #: ranked samples, spread over levels and contexts
-    )
-    reward_alpha: Annotated[float, Range(0.0, 1e9, low_open=True)] = 100.0  #: scale of the learned return
 
 
 # ---------------------------------------------------------------------------------------- EM + noise
@@ -287,11 +267,6 @@ class Drex(Method):
     from the seed."""
 
     name = "drex"
-    sections = {"policy": PolicyConfig, "discriminator": DiscriminatorConfig, "drex": DrexConfig}
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        check_surrogate_samples(config.policy.samples_per_component, task.promp.num_params)
 
     def setup(self) -> None:
         config, task = self.config, self.task

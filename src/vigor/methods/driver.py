@@ -1,7 +1,8 @@
 """The loop every method runs in, and the base class a method implements.
 
 The roles are those of Stable-Baselines3's ``BaseAlgorithm``: a method (a :class:`Method` subclass, one file
-in ``vigor/methods/``) holds its config sections, its state and its update; the driver :func:`train` owns
+in ``vigor/methods/``) holds its state and its update (its config sections and
+their checks are in :mod:`vigor.settings`); the driver :func:`train` owns
 everything else, the same for every method:
 
 1. the method builds its initial state from the seed (:meth:`Method.setup`); on ``--resume`` the last
@@ -73,21 +74,14 @@ class Method(ABC):
 
     Class attributes:
         name: the method's name on the command line.
-        sections: the config sections it uses, name -> dataclass (``config.<name>`` in its code).
         progress_unit: what :meth:`progress` counts (``iterations``, ``epochs``).
     """
 
     name: ClassVar[str]
-    sections: ClassVar[dict[str, type]] = {}
     progress_unit: ClassVar[str] = "iterations"
 
     def __init__(self, config: Config, task: Task, data: ExperimentData) -> None:
         self.config, self.task, self.data = config, task, data
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        """Raise ``UserError`` for settings this method cannot run with on ``task`` (before any work)."""
-        return None
 
     # ------------------------------------------------------------------ what every method writes
     @abstractmethod

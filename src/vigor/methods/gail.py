@@ -40,18 +40,14 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 
-from vigor.config import Config, Range
 from vigor.evaluation import PolicyEvaluation
 from vigor.methods.driver import Method, RunClock
 from vigor.methods.state_action import (
-    ActionChoice,
-    EnvConfig,
     env_options,
     envs,
     estimated_observation_size,
@@ -64,35 +60,6 @@ from vigor.methods.state_action import (
 )
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything
-from vigor.tasks.base import Task
-
-Width = Annotated[int, Range(1, 65_536)]
-Rate = Annotated[float, Range(0.0, 10.0, low_open=True)]
-
-
-@dataclass
-class GailConfig:
-    """GAIL's generator (PPO) and discriminator (imitation's ``BasicRewardNet``)."""
-
-    total_timesteps: Annotated[int, Range(1, 10**10)] = 1_000_000  #: environment steps of the generator
-    n_steps: Annotated[int, Range(1, 1_000_000)] = 256  #: PPO rollout length per environment and round
-    num_envs: Annotated[int, Range(1, 4096)] = 8  #: episodes in lockstep
-    policy_layers: Annotated[int, Range(0, 64)] = 2
-    policy_width: Width = 32
-    policy_batch_size: Annotated[int, Range(1, 10**8)] = 128
-    policy_epochs: Annotated[int, Range(1, 1000)] = 10
-    policy_learning_rate: Rate = 3e-4
-    discriminator_layers: Annotated[int, Range(0, 64)] = 2
-    discriminator_width: Width = 32
-    discriminator_batch_size: Annotated[int, Range(1, 10**8)] = 128
-    discriminator_learning_rate: Rate = 1e-3  #: imitation's default (Adam's), which the paper's code kept
-    discriminator_updates: Annotated[int, Range(1, 10_000)] = 2  #: discriminator steps per round
-    contexts: Literal["train", "sampled"] = "train"  #: where the generator's episodes start
-    #: SB3 VecNormalize around the generator: observations and rewards, observations only, or nothing
-    normalize: Literal["none", "obs", "obs_reward"] = "obs_reward"
-    #: the initial log standard deviation of PPO's Gaussian (SB3's log_std_init; normalised action units)
-    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
-    actions: ActionChoice = "mean"  #: the headline evaluation: the policy's mean action, or samples
 
 
 class ExpertBatches:
@@ -151,12 +118,7 @@ class Gail(Method):
     """GAIL with a PPO generator (module docstring)."""
 
     name = "gail"
-    sections = {"gail": GailConfig, "env": EnvConfig}
     progress_unit = "time-steps"
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        env_options(config.env, task)
 
     @property
     def round_steps(self) -> int:
@@ -338,4 +300,4 @@ class Gail(Method):
         set_numpy_global_state(state["numpy_global"])
 
 
-__all__ = ["ExpertBatches", "Gail", "GailConfig"]
+__all__ = ["ExpertBatches", "Gail"]

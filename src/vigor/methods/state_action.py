@@ -1,4 +1,4 @@
-"""What the state-action baselines (BC(S), BC-GMM(S), GAIL) share: their environment settings, the
+"""What the state-action baselines (BC(S), BC-GMM(S), GAIL) share: their environment's options, the
 deferred import of :mod:`vigor.envs`, closed-loop evaluation, imitation's logger and plain RNG states.
 
 :mod:`vigor.envs` needs the ``baselines`` extra (gymnasium, Stable-Baselines3), which the core of vigor
@@ -20,36 +20,21 @@ Shapes: ``C`` contexts, ``K`` components, ``S`` samples, ``T`` steps, ``P`` end-
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 
-from vigor.config import Range
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
 from vigor.evaluation import PolicyEvaluation, evaluation_generator, split_row
+from vigor.settings import ActionChoice, EnvConfig, TaskFacts, check_env_options
 from vigor.tasks.base import Task
-from vigor.tasks.two_target import TwoTargetReacher
 
-#: How evaluation picks actions: the component's mean, or a draw from its Gaussian.
-ActionChoice = Literal["sample", "mean"]
 #: The suffix of each evaluation mode when it is not the headline (``success_rate_sampled``, ...).
 MODE_SUFFIX: dict[str, str] = {"sample": "sampled", "mean": "mean_action"}
-
-
-@dataclass
-class EnvConfig:
-    """The environment the state-action methods observe (``vigor.envs``): frames per observation, the
-    reachers' one-hot of the target reached last, the Box Pusher's online descriptors."""
-
-    frame_stack: Annotated[int, Range(1, 5)] = 1
-    target_encoding: bool = False  #: reachers only
-    joint_state: bool = False  #: reachers only: also observe q_t and the context (not the paper's)
-    online: bool = False  #: Box Pusher only
 
 
 def envs() -> ModuleType:
@@ -64,18 +49,11 @@ def envs() -> ModuleType:
 
 
 def env_options(env: EnvConfig, task: Task) -> dict[str, Any]:
-    """The environment keyword arguments of ``env`` on ``task`` (actions normalised to ``[-1, 1]``)."""
+    """The environment keyword arguments of ``env`` on ``task`` (actions normalised to ``[-1, 1]``): the
+    frame stack and the options the task's environment takes (``Task.env_options``)."""
+    check_env_options(env, TaskFacts.of(task, None))
     options: dict[str, Any] = {"frame_stack": env.frame_stack, "normalize_actions": True}
-    if isinstance(task, TwoTargetReacher):
-        if env.online:
-            raise UserError("env.online: only the Box Pusher has online descriptors")
-        options["target_encoding"] = env.target_encoding
-        options["joint_state"] = env.joint_state
-    else:
-        if env.target_encoding or env.joint_state:
-            key = "target_encoding" if env.target_encoding else "joint_state"
-            raise UserError(f"env.{key}: a reacher option, not one of {task.name}")
-        options["online"] = env.online
+    options.update({option: getattr(env, option) for option in task.env_options})
     return options
 
 
@@ -168,13 +146,13 @@ def estimated_observation_size(task: Task) -> int:
 def state_action_bytes(task: Task, data: ExperimentData, transitions_per_demo: int, parameters: int) -> int:
     """Estimated working memory of a state-action method: its libraries, the networks' ``parameters``
     with their gradients and Adam's two moments (float32, 4 copies) and, while a checkpoint is written,
-    two serialised copies of parameters and moments (torch's buffer and the framed file content), and
-    the transitions of every demonstration of ``data`` (float32 observations and actions, twice:
+    one serialised copy of parameters and moments (the file's content, built in place), and the
+    transitions of every demonstration of ``data`` (float32 observations and actions, twice:
     imitation's arrays and torch's copy). Measured against peaks in benchmarks/memory_estimate.py."""
     demos = data.expert_trajectories.shape[0] * data.expert_trajectories.shape[1]
     step = estimated_observation_size(task) + task.promp.num_dof
     transitions = demos * transitions_per_demo * step * 4 * 2
-    return LIBRARY_BYTES + (4 + 2 * 3) * 4 * parameters + transitions
+    return LIBRARY_BYTES + (4 + 3) * 4 * parameters + transitions
 
 
 def mlp_parameters(inputs: int, layers: int, width: int, outputs: int) -> int:

@@ -3,7 +3,7 @@
 Read :func:`vigor_iteration` next to the paper's Algorithm 1: it is the loop body (lines 4-18). The math
 lives in small named pieces beside it: the mixtures in :mod:`vigor.policy.gmm`, the surrogate fit and the
 KL-bounded MORE step in :mod:`vigor.policy.more`, the discriminator ensemble in :mod:`vigor.discriminator`.
-:class:`Vigor` is the method around it: its config sections, the initial policies and discriminators,
+:class:`Vigor` is the method around it: the initial policies and discriminators,
 and the checkpointed state; the loop, evaluations and run-directory rows are the shared driver's
 (:func:`vigor.methods.driver.train`).
 
@@ -20,13 +20,11 @@ import torch
 
 from vigor.config import Config
 from vigor.demos.split import expert_descriptors
-from vigor.discriminator import DiscriminatorEnsemble
-from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.methods.driver import Method
 from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
-from vigor.policy.config import PolicyConfig
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import check_surrogate_samples, update_components
+from vigor.policy.more import update_components
 from vigor.runtime import PhaseTimer, seed_everything
 from vigor.tasks.base import Task
 
@@ -99,11 +97,6 @@ class Vigor(Method):
     MORE steps towards higher logits of a discriminator ensemble retrained against the experts."""
 
     name = "vigor"
-    sections = {"policy": PolicyConfig, "discriminator": DiscriminatorConfig}
-
-    @classmethod
-    def check_config(cls, config: Config, task: Task) -> None:
-        check_surrogate_samples(config.policy.samples_per_component, task.promp.num_params)
 
     def setup(self) -> None:
         config, task = self.config, self.task

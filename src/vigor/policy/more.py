@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import torch
 
-from vigor.errors import UserError
 from vigor.policy.gmm import GaussianMixtures
 
 #: Status codes of a component update.
@@ -116,18 +115,6 @@ def _solve_normal_equations(
     half = torch.linalg.solve_triangular(gram_chol, rhs / std[..., None], upper=False)
     theta = torch.linalg.solve_triangular(gram_chol.transpose(1, 2), half, upper=True)[..., 0] / std
     return theta, info == 0
-
-
-def check_surrogate_samples(num_samples: int, dim: int) -> None:
-    """Raise ``UserError`` unless ``num_samples`` per component determine a quadratic surrogate in ``dim``
-    dimensions: it has ``dim (dim + 3) / 2`` coefficients besides the constant, and fewer samples than that
-    leave the fit to the ridge term alone."""
-    coefficients = dim * (dim + 3) // 2
-    if num_samples <= coefficients:
-        raise UserError(
-            f"policy.samples_per_component={num_samples}: the quadratic surrogate of {dim} parameters has "
-            f"{coefficients + 1} coefficients; use more than {coefficients} samples per component"
-        )
 
 
 def fit_quadratic_surrogate(

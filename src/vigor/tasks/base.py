@@ -79,6 +79,8 @@ class Task(ABC):
     #: The largest absolute value of each context coordinate (one bound, or one per coordinate) that the
     #: task accepts: far beyond its sampler's range, a guard against nonsense (1e300) rather than a prior.
     context_limit: float | tuple[float, ...] = float("inf")
+    #: The options of the ``env`` section that the task's gymnasium environment takes (``vigor.envs``).
+    env_options: tuple[str, ...] = ()
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:
@@ -218,10 +220,6 @@ class OriginalImporter:
     load: Callable[[Path, Any, str], ImportedDemonstrations]
 
 
-#: the file name (without .yaml) of a task's data layout in its configs folder; no method has this name
-DATA_LAYOUT = "data"
-
-
 @dataclass(frozen=True)
 class TaskSpec:
     """Everything one task is, declared in its package's ``__init__.py`` as ``SPEC``.
@@ -235,7 +233,9 @@ class TaskSpec:
         plot_projection: matplotlib projection of those panels (``"3d"`` for 3-D paths).
         figures: further figures of a split's final policies (:data:`Figure`).
         importer: the importer of the original repository's data, if there is one.
-        configs: folder of the packaged ``<method>.yaml`` files (the paper's settings per method).
+        configs: folder of the packaged ``<method>.yaml`` files (the paper's settings per method) and of
+            ``data.yaml``, the task's data layout (its ``data`` section, the paper's Table 1 values), which
+            every method of the task uses (:func:`vigor.settings.packaged_layers`).
     """
 
     name: str
@@ -247,16 +247,3 @@ class TaskSpec:
     figures: tuple[Figure, ...] = field(default_factory=tuple)
     importer: OriginalImporter | None = None
     configs: Path | None = None
-
-    def config_file(self, method: str) -> Path | None:
-        """The packaged config of ``method`` on this task, or None when there is none."""
-        if self.configs is None:
-            return None
-        file = Path(self.configs) / f"{method}.yaml"
-        return file if file.is_file() else None
-
-    def data_file(self) -> Path | None:
-        """The task's data layout (``configs/data.yaml``: its ``data`` section, the paper's Table 1 values),
-        which every method of the task uses, so that the methods of a sweep see one train/test split per
-        seed; None when the task ships none (then the ``data`` section's defaults apply)."""
-        return self.config_file(DATA_LAYOUT)

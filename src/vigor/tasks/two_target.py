@@ -23,6 +23,8 @@ class TwoTargetReacher(Task):
     target_radius: float
     higher_is_better = frozenset({"success_rate", "total_reward"})
     headline_metrics = ("distance_to_boundary",)
+    #: the one-hot of the target reached last, and the joint state (q_t and the context) in the observation
+    env_options = ("target_encoding", "joint_state")
 
     @staticmethod
     @abstractmethod

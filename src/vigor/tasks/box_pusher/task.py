@@ -157,6 +157,7 @@ class BoxPusher(Task):
     name = "box-pusher"
     context_dim = 3
     descriptor_variants = ("geometric", "online")
+    env_options = ("online",)  #: the descriptors computed online from the simulated state
     #: Two pushes are distinct when their planned rod paths are on average 1.5 cm apart: the task's own
     #: length scale (the success threshold), and enough to change the outcome of a push (a straight push
     #: 1.5 cm off centre turns the box by 0.2 rad over 16 cm). The expert's strategies (centre, 3 cm

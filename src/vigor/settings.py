@@ -1,0 +1,342 @@
+"""What resolving a config needs of the methods and the tasks, known without importing them (they import
+torch, scikit-learn, MuJoCo): every method's config sections (:data:`METHOD_SECTIONS`), the facts of a task
+its settings are checked against (:class:`TaskFacts`; :data:`BUILTIN_TASK_FACTS` for the built-in tasks),
+and the resolution itself. So ``vigor settings``, ``vigor sweep SPEC --dry-run`` and the sweep's check of a
+started run's ``config.yaml`` start without torch (issue 22); a task registered from elsewhere
+(:func:`vigor.tasks.register_task`, an entry point) is imported for its facts.
+
+Config resolution, in order (later wins): each section's dataclass defaults, the task's data layout
+(``vigor/tasks/<task>/configs/data.yaml``: the ``data`` section every method of the task shares), the task's
+packaged config of the method (``configs/<method>.yaml``: the paper's tables; it holds no ``data``), a user
+``--config`` file, the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value
+is checked when it is set; the checks between fields and against the task (:func:`check_config`) run once
+the config is complete, so bad settings fail before any work starts. The resolved config is saved as
+``config.yaml`` in every run directory.
+
+Example::
+
+    from vigor.settings import resolve_config
+    config = resolve_config("planar-reacher", "vigor", overrides=["policy.num_components=3"], seed=1)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from vigor.config import Config, Range, build_config, check_sections, parse_set, read_yaml
+from vigor.discriminator.config import DiscriminatorConfig
+from vigor.errors import UserError
+from vigor.policy.config import PolicyConfig
+
+if TYPE_CHECKING:
+    from vigor.runs import RunDirectory
+    from vigor.tasks.base import Task
+
+#: How a state-action policy acts when it is evaluated: actions drawn from its Gaussians, or their means.
+ActionChoice = Literal["sample", "mean"]
+Width = Annotated[int, Range(1, 65_536)]
+Rate = Annotated[float, Range(0.0, 10.0, low_open=True)]
+#: The file of a task's data layout in its configs folder (``configs/data.yaml``).
+DATA_LAYOUT = "data"
+
+
+# ------------------------------------------------------------------------------ the methods' sections
+@dataclass
+class DrexConfig:
+    """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
+    reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
+    ``reward_alpha * R(O) - log q(w)``."""
+
+    em_components: Annotated[int, Range(1, 256)] = 3  #: EM mixture components per training context
+    base_noise: Annotated[float, Range(0.0, 1e6, low_open=True)] = 0.3  #: covariance multiplier, lowest level
+    noise_levels: Annotated[int, Range(2, 1000)] = (
+        5  #: levels: multipliers linspace(1, max_noise_multiplier, L)
+    )
+    max_noise_multiplier: Annotated[float, Range(1.0, 1e6)] = 5.0
+    num_samples: Annotated[int, Range(2, 10_000_000)] = (
+        8192  #: ranked samples, spread over levels and contexts
+    )
+    reward_alpha: Annotated[float, Range(0.0, 1e9, low_open=True)] = 100.0  #: scale of the learned return
+
+
+@dataclass
+class TrajectoryBCConfig:
+    """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
+    over ProMP weights."""
+
+    layers: Annotated[int, Range(0, 64)] = 4
+    width: Annotated[int, Range(1, 65_536)] = 256
+    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(T); mixture components for BC-GMM(T)
+    train_mixture_weights: bool = False  #: BC-GMM(T): learn the categorical weights (else uniform)
+    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
+    batch_size: Annotated[int, Range(1, 1_000_000)] = 4  #: at most the number of demonstrations
+    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
+    epochs: Annotated[int, Range(1, 100_000_000)] = 30000  #: passes over the demonstrations (upper bound)
+    patience: Annotated[int, Range(0, 100_000_000)] = (
+        0  #: epochs without a better loss before stopping (0: never)
+    )
+
+
+@dataclass
+class StateBCConfig:
+    """BC(S) and BC-GMM(S): an MLP from the observation to a Gaussian (mixture) over the action."""
+
+    layers: Annotated[int, Range(0, 64)] = 2
+    width: Annotated[int, Range(1, 65_536)] = 64
+    num_components: Annotated[int, Range(1, 256)] = 1  #: 1 for BC(S); mixture components for BC-GMM(S)
+    train_mixture_weights: bool = False  #: BC-GMM(S): learn the categorical weights (else uniform)
+    learning_rate: Annotated[float, Range(0.0, 10.0, low_open=True)] = 3e-4
+    batch_size: Annotated[int, Range(1, 1_000_000)] = 128  #: at most the number of transitions
+    entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
+    #: the initial log standard deviation of the Gaussians (SB3's log_std_init; normalised action units)
+    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
+    epochs: Annotated[int, Range(1, 100_000_000)] = 3000  #: passes over the expert transitions
+    #: noise injection (DART, not the paper's): noisy replays of each demonstration by a tracking expert
+    noisy_replays: Annotated[int, Range(0, 10_000)] = 0
+    noise_std: Annotated[float, Range(0.0, 10.0)] = 0.1  #: their action noise (normalised action units)
+    actions: ActionChoice = "sample"  #: evaluation: draw actions from the Gaussians, or take their means
+
+
+@dataclass
+class EnvConfig:
+    """The environment the state-action methods observe (``vigor.envs``): frames per observation, the
+    reachers' one-hot of the target reached last, the Box Pusher's online descriptors."""
+
+    frame_stack: Annotated[int, Range(1, 5)] = 1
+    target_encoding: bool = False  #: reachers only
+    joint_state: bool = False  #: reachers only: also observe q_t and the context (not the paper's)
+    online: bool = False  #: Box Pusher only
+
+
+@dataclass
+class GailConfig:
+    """GAIL's generator (PPO) and discriminator (imitation's ``BasicRewardNet``)."""
+
+    total_timesteps: Annotated[int, Range(1, 10**10)] = 1_000_000  #: environment steps of the generator
+    n_steps: Annotated[int, Range(1, 1_000_000)] = 256  #: PPO rollout length per environment and round
+    num_envs: Annotated[int, Range(1, 4096)] = 8  #: episodes in lockstep
+    policy_layers: Annotated[int, Range(0, 64)] = 2
+    policy_width: Width = 32
+    policy_batch_size: Annotated[int, Range(1, 10**8)] = 128
+    policy_epochs: Annotated[int, Range(1, 1000)] = 10
+    policy_learning_rate: Rate = 3e-4
+    discriminator_layers: Annotated[int, Range(0, 64)] = 2
+    discriminator_width: Width = 32
+    discriminator_batch_size: Annotated[int, Range(1, 10**8)] = 128
+    discriminator_learning_rate: Rate = 1e-3  #: imitation's default (Adam's), which the paper's code kept
+    discriminator_updates: Annotated[int, Range(1, 10_000)] = 2  #: discriminator steps per round
+    contexts: Literal["train", "sampled"] = "train"  #: where the generator's episodes start
+    #: SB3 VecNormalize around the generator: observations and rewards, observations only, or nothing
+    normalize: Literal["none", "obs", "obs_reward"] = "obs_reward"
+    #: the initial log standard deviation of PPO's Gaussian (SB3's log_std_init; normalised action units)
+    log_std_init: Annotated[float, Range(-20.0, 5.0)] = 0.0
+    actions: ActionChoice = "mean"  #: the headline evaluation: the policy's mean action, or samples
+
+
+#: Method name -> its config sections (``config.<section>`` in its code), in the order of
+#: :data:`vigor.names.METHODS`; every method also has the ``data`` and ``evaluation`` sections.
+METHOD_SECTIONS: dict[str, dict[str, type]] = {
+    "vigor": {"policy": PolicyConfig, "discriminator": DiscriminatorConfig},
+    "drex": {"policy": PolicyConfig, "discriminator": DiscriminatorConfig, "drex": DrexConfig},
+    "bc-t": {"bc": TrajectoryBCConfig},
+    "bcgmm-t": {"bc": TrajectoryBCConfig},
+    "bc-s": {"bc": StateBCConfig, "env": EnvConfig},
+    "bcgmm-s": {"bc": StateBCConfig, "env": EnvConfig},
+    "gail": {"gail": GailConfig, "env": EnvConfig},
+}
+
+
+def method_sections(method: str) -> dict[str, type]:
+    """The config sections of ``method`` (``UserError`` naming the known methods when unknown)."""
+    if method not in METHOD_SECTIONS:
+        raise UserError(f"--method {method!r}: choose from {sorted(METHOD_SECTIONS)}")
+    return METHOD_SECTIONS[method]
+
+
+# ------------------------------------------------------------------------------ the tasks' facts
+@dataclass(frozen=True)
+class TaskFacts:
+    """What the settings of a task are checked against.
+
+    Attributes:
+        name: the task's name; descriptors: its descriptor variants (``Task.descriptor_variants``).
+        promp_parameters: ``D``, the ProMP parameters of a trajectory (``Task.promp.num_params``).
+        env_options: the options of the ``env`` section its environment takes (``Task.env_options``).
+        configs: the folder of its packaged configs (``TaskSpec.configs``), or None.
+    """
+
+    name: str
+    descriptors: tuple[str, ...]
+    promp_parameters: int
+    env_options: tuple[str, ...] = ()
+    configs: Path | None = None
+
+    @classmethod
+    def of(cls, task: Task, configs: Path | None) -> TaskFacts:
+        """The facts of a task object (the tests check :data:`BUILTIN_TASK_FACTS` against them)."""
+        env_options = tuple(task.env_options)
+        return cls(task.name, tuple(task.descriptor_variants), task.promp.num_params, env_options, configs)
+
+    def config_file(self, name: str) -> Path | None:
+        """The packaged ``<name>.yaml`` (a method's, or :data:`DATA_LAYOUT`), or None when there is none."""
+        if self.configs is None:
+            return None
+        file = Path(self.configs) / f"{name}.yaml"
+        return file if file.is_file() else None
+
+
+def _builtin_configs(task: str) -> Path:
+    return Path(__file__).resolve().parent / "tasks" / task.replace("-", "_") / "configs"
+
+
+_REACHER_OPTIONS = ("target_encoding", "joint_state")
+#: The built-in tasks' facts, known without importing them (tests/test_configs.py checks them against the
+#: tasks); a new built-in task adds its line here.
+BUILTIN_TASK_FACTS: dict[str, TaskFacts] = {
+    "planar-reacher": TaskFacts(
+        "planar-reacher",
+        ("geometric", "angles", "linkwise"),
+        25,
+        _REACHER_OPTIONS,
+        _builtin_configs("planar-reacher"),
+    ),
+    "panda-reacher": TaskFacts(
+        "panda-reacher",
+        ("geometric", "angles", "jointwise"),
+        48,
+        _REACHER_OPTIONS,
+        _builtin_configs("panda-reacher"),
+    ),
+    "box-pusher": TaskFacts(
+        "box-pusher", ("geometric", "online"), 14, ("online",), _builtin_configs("box-pusher")
+    ),
+}
+
+
+def task_facts(task: str) -> TaskFacts:
+    """The facts of the task called ``task``: a built-in task's from :data:`BUILTIN_TASK_FACTS`, any other's
+    from its spec and task object (``UserError`` naming the known tasks when it is unknown)."""
+    if task in BUILTIN_TASK_FACTS:
+        return BUILTIN_TASK_FACTS[task]
+    from vigor.tasks import get_task, task_spec  # a task from elsewhere: its package is imported anyway
+
+    spec = task_spec(task)
+    return TaskFacts.of(get_task(task), spec.configs)
+
+
+# ------------------------------------------------------------------------------ checks and resolution
+def check_surrogate_samples(num_samples: int, dim: int) -> None:
+    """Raise ``UserError`` unless ``num_samples`` per component determine a quadratic surrogate in ``dim``
+    dimensions: it has ``dim (dim + 3) / 2`` coefficients besides the constant, and fewer samples than that
+    leave the fit to the ridge term alone."""
+    coefficients = dim * (dim + 3) // 2
+    if num_samples <= coefficients:
+        raise UserError(
+            f"policy.samples_per_component={num_samples}: the quadratic surrogate of {dim} parameters has "
+            f"{coefficients + 1} coefficients; use more than {coefficients} samples per component"
+        )
+
+
+def check_env_options(env: EnvConfig, task: TaskFacts) -> None:
+    """``UserError`` when ``env`` turns on an option that ``task``'s environment does not take."""
+    for option in ("target_encoding", "joint_state", "online"):
+        if getattr(env, option) and option not in task.env_options:
+            takes = ", ".join(task.env_options) or "none"
+            raise UserError(f"env.{option}: not an option of {task.name} (its options: {takes})")
+
+
+def check_config(config: Config, source: str) -> None:
+    """The checks of a complete config: each section's own (:func:`vigor.config.check_sections`), then
+    those between fields and against the task, before anything is written."""
+    check_sections(config, source)
+    task = task_facts(config.task)
+    if config.descriptor not in task.descriptors:
+        raise UserError(
+            f"unknown descriptor {config.descriptor!r} for {task.name}; choose from {list(task.descriptors)}"
+        )
+    method = config.method
+    if method in ("vigor", "drex"):
+        check_surrogate_samples(config.policy.samples_per_component, task.promp_parameters)
+    if method in ("bc-t", "bc-s") and config.bc.num_components != 1:
+        mixture = method.replace("bc-", "bcgmm-")
+        raise UserError(
+            f"bc.num_components={config.bc.num_components}: {method} has one Gaussian; use {mixture}"
+        )
+    if method in ("bc-s", "bcgmm-s") and config.bc.noisy_replays and config.bc.noise_std == 0:
+        raise UserError(
+            f"bc.noisy_replays={config.bc.noisy_replays} with bc.noise_std=0: replays without noise"
+        )
+    if "env" in config.sections:
+        check_env_options(config.env, task)
+
+
+def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
+    """The task's data layout, then its packaged config of ``method``, each with its source for error
+    messages. The layout holds only the ``data`` section and a method's config none, so that every method
+    of a task sees the same train/test split for a seed (``--config`` or ``--set`` may still change it)."""
+    facts, layers = task_facts(task), []
+    data, packaged = facts.config_file(DATA_LAYOUT), facts.config_file(method)
+    if data is not None:
+        values, where = read_yaml(data), f"packaged {task}/configs/{data.name}"
+        if set(values) - {"data"}:
+            raise UserError(
+                f"{where}: holds only the data section, not {', '.join(sorted(set(values) - {'data'}))}"
+            )
+        layers.append((values, where))
+    if packaged is not None:
+        values, where = read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"
+        if "data" in values:
+            raise UserError(
+                f"{where}: a method's config holds no data section (the task's is configs/data.yaml)"
+            )
+        layers.append((values, where))
+    return layers
+
+
+def resolve_config(
+    task: str,
+    method: str = "vigor",
+    config_file: Path | str | None = None,
+    overrides: list[str] | None = None,
+    **flags: Any,
+) -> Config:
+    """The resolved config of a run of ``method`` on ``task`` (module docstring); ``UserError`` naming
+    the source and key of the first bad value."""
+    sections = method_sections(method)
+    layers = packaged_layers(task, method)
+    if config_file is not None:
+        layers.append((read_yaml(Path(config_file)), str(config_file)))
+    layers.append((parse_set(overrides or []), "--set"))
+    layers.append(({k: v for k, v in flags.items() if v is not None}, "command line"))
+    config = build_config(task, method, sections, layers)
+    check_config(config, "settings")
+    return config
+
+
+def read_run_config(run: RunDirectory) -> Config:
+    """The resolved config a run directory was started with (its ``config.yaml``, checked again)."""
+    values = run.read_config_values()
+    where = str(run.path / "config.yaml")
+    task, method = values.get("task"), values.get("method")
+    if not isinstance(task, str) or not isinstance(method, str):
+        raise run.damaged("config.yaml", "names no task and method")
+    values = {k: v for k, v in values.items() if k != "vigor_version"}
+    config = build_config(task_facts(task).name, method, method_sections(method), [(values, where)])
+    check_config(config, where)
+    return config
+
+
+def packaged_config(task: str, method: str) -> Path | None:
+    """The task's packaged config file of ``method`` (None when the task ships none: then every section's
+    defaults apply, which are the Planar Reacher's paper values)."""
+    return task_facts(task).config_file(method)
+
+
+__all__ = [
+    "BUILTIN_TASK_FACTS", "DATA_LAYOUT", "METHOD_SECTIONS", "ActionChoice", "DiscriminatorConfig",
+    "DrexConfig", "EnvConfig", "GailConfig", "PolicyConfig", "StateBCConfig", "TaskFacts",
+    "TrajectoryBCConfig", "check_config", "check_env_options", "check_surrogate_samples", "method_sections",
+    "packaged_config", "packaged_layers", "read_run_config", "resolve_config", "task_facts",
+]  # fmt: skip
