@@ -326,3 +326,25 @@ def test_a_started_run_with_a_damaged_metrics_table_is_listed(tmp_path):
     code, output = invoke("sweep", "status", str(spec.file))
     assert code == 0, output
     assert "resumable" in next(line for line in output.splitlines() if run.id in line)
+
+
+def test_each_variant_of_a_sweep_is_its_own_bar(tmp_path):
+    """Two variants of one method are two bars of Figure 6 (and two CSV rows), each the mean over its own
+    seeds, never pooled into one bar with a spread that mixes them."""
+    variants = {"default": [], "wide": ["bc.width=512"]}
+    spec = load_spec(write_spec(tmp_path, grid={"variants": variants, "seeds": [0, 1]}))
+    for run in spec.runs:
+        success = (0.2 if run.variant == "default" else 0.6) + 0.1 * run.seed
+        test = {"success_rate": success, "success_rate_per_component": [success]}
+        fake_done(run, {"train": {"success_rate": 1.0, "success_rate_per_component": [1.0]}, "test": test})
+    sweeps.record_spec(spec)
+    code, output = invoke(
+        "reproduce", "figure6", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig")
+    )
+    assert code == 0, output
+    with (tmp_path / "fig" / "figure6.csv").open() as handle:
+        rows = {row["variant"]: row for row in csv.DictReader(handle)}
+    assert set(rows) == {"default", "wide"}
+    assert float(rows["default"]["mean"]) == pytest.approx(0.25)
+    assert float(rows["wide"]["mean"]) == pytest.approx(0.65)
+    assert all(row["runs_done"] == "2" and row["method"] == "bc-t" for row in rows.values())

@@ -145,9 +145,10 @@ def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplo
 
 
 def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> None:
-    """Figures 6 and 11: test success per method, mean and spread over seeds, one panel per task."""
-    groups = _grouped(spec, lambda run: (run.task, run.method))
-    tasks = list(dict.fromkeys(task for task, _ in groups))
+    """Figures 6 and 11: test success per method and variant (one bar each: a sweep's variants are never
+    pooled), mean and spread over seeds, one panel per task."""
+    groups = _grouped(spec, lambda run: (run.task, run.method, run.variant))
+    tasks = list(dict.fromkeys(task for task, _, _ in groups))
     panels = [(task, "success_rate", "test") for task in tasks]
     if "box-pusher" in tasks:
         panels.append(("box-pusher", get_task("box-pusher").headline_metrics[0], "train"))
@@ -155,17 +156,18 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
     rows = []
     for ax, (task, metric, split) in zip(axes[0], panels, strict=True):
         labels: list[str] = []
-        for method in (method for t, method in groups if t == task):
-            runs = groups[(task, method)]
+        for method, variant in ((method, variant) for t, method, variant in groups if t == task):
+            runs = groups[(task, method, variant)]
             for key, mode in _modes(done, runs, split, metric):
-                labels.append(LABELS.get(method, method) + (f"\n{mode}" if mode else ""))
+                labels.append(_label(method, variant) + (f"\n{mode}" if mode else ""))
                 values = [
                     _number(done[run.id][split][key])
                     for run in runs
                     if key in done.get(run.id, {}).get(split, {})
                 ]
                 row = _method_bar(ax, len(labels) - 1, values, runs, done, method, mode == "sampled")
-                rows.append({"task": task, "method": method, "split": split, "metric": key, **row})
+                rows.append({"task": task, "method": method, "variant": variant, "split": split,
+                             "metric": key, **row})  # fmt: skip
         ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=8)
         ax.set_title(f"{task}: {split} {metric.replace('_', ' ')}")
         if metric == "success_rate":
@@ -176,6 +178,12 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
         title += "\nstate-action methods: mean-action and sampled-action (hatched) episodes side by side"
     _finish(fig, figure, title)
     _write_csv(figure, rows)
+
+
+def _label(method: str, variant: str) -> str:
+    """A bar's label: the method as the paper writes it, and the variant unless it is the default."""
+    name = LABELS.get(method, method)
+    return name if variant == "default" else f"{name} ({variant})"
 
 
 def _number(value: float | None) -> float:
@@ -223,10 +231,11 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
     fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(groups) + 2), 4.4))
     rows = []
     labels = []
+    several_methods = len({method for _, method, _ in groups}) > 1
     for x, ((task, method, variant), runs) in enumerate(groups.items()):
         ranked = [sorted(map(_number, done[run.id]["test"]["success_rate_per_component"]), reverse=True)
                   for run in runs if run.id in done]  # fmt: skip
-        labels.append(variant)
+        labels.append(f"{LABELS.get(method, method)} {variant}" if several_methods else variant)
         colour = METHOD_COLOURS.get(method, ABLATION_GREY) if variant == "default" else ABLATION_GREY
         absent = len(runs) - len(ranked)
         if ranked:
