@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import pytest
 
@@ -162,3 +163,59 @@ def test_a_misplaced_data_section_is_one_line(tmp_path, monkeypatch, file, text,
     monkeypatch.setattr(settings, "task_facts", lambda name: facts)
     with pytest.raises(UserError, match=problem):
         resolve_config("planar-reacher", "vigor")
+
+
+def _range_fields():
+    import dataclasses
+    import typing
+
+    from vigor.config import DataConfig, EvaluationConfig, Range
+    from vigor.settings import METHOD_SECTIONS
+
+    classes = {DataConfig, EvaluationConfig} | {
+        c for sections in METHOD_SECTIONS.values() for c in sections.values()
+    }
+    found = []
+    for cls in sorted(classes, key=lambda c: c.__name__):
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in dataclasses.fields(cls):
+            base, *extras = typing.get_args(hints[f.name]) or (hints[f.name],)
+            bounds = next((e for e in extras if isinstance(e, Range)), None)
+            if bounds is not None:
+                found.append((cls, f.name, base, bounds))
+    return found
+
+
+RANGE_FIELDS = _range_fields()
+
+
+def test_every_section_checks_its_fields_when_built_and_when_set() -> None:
+    """Whichever path builds a section (a library call, --set, a run's config.yaml), an out-of-range or
+    mistyped value is a UserError naming the field, when built and when assigned; a valid one is kept."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    assert len(RANGE_FIELDS) > 40
+    values = st.one_of(st.integers(-(10**11), 10**11), st.floats(allow_nan=True, allow_infinity=True))
+
+    @settings(max_examples=400, deadline=None)
+    @given(st.sampled_from(RANGE_FIELDS), values)
+    def check(case, value):
+        cls, name, base, bounds = case
+        valid = (
+            (base is float or isinstance(value, int))
+            and (not isinstance(value, float) or math.isfinite(value))
+            and value in bounds
+        )
+        if valid:
+            assert getattr(cls(**{name: value}), name) == value
+            section = cls()
+            setattr(section, name, value)
+            assert getattr(section, name) == value
+        else:
+            with pytest.raises(UserError, match=name):
+                cls(**{name: value})
+            with pytest.raises(UserError, match=name):
+                setattr(cls(), name, value)
+
+    check()

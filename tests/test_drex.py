@@ -315,7 +315,16 @@ def test_missing_weights_is_a_user_error(tmp_path) -> None:
     assert "\n" not in str(error.value)
 
 
-def test_ranking_ensemble_rejects_unusable_settings() -> None:
-    with pytest.raises(UserError, match="validation_split"):
-        RankingRewardEnsemble(DiscriminatorConfig(validation_split=0.0), 4, 30, 0)
+@pytest.mark.parametrize(
+    ("setting", "problem"),
+    [("discriminator.validation_split=0", "held-out pairs"), ("discriminator.batch_size=1", "ranks pairs"),
+     ("drex.num_samples=29", "fewer than one sample per noise level")],
+)  # fmt: skip
+def test_settings_the_ranking_cannot_learn_from_are_refused_when_resolved(setting, problem) -> None:
+    with pytest.raises(UserError, match=problem):  # 5 noise levels x 6 train contexts: 30 samples at least
+        resolve_config("planar-reacher", "drex", overrides=[setting])
+    resolve_config("planar-reacher", "drex", overrides=["drex.num_samples=30"])
+
+
+def test_ranking_quality_of_constant_predictions() -> None:
     assert math.isnan(ranking_quality(np.ones(3), np.zeros(3))["spearman"])

@@ -2,9 +2,9 @@
 
 A run's :class:`Config` holds what every run has (task, method, seed, iterations, descriptor, ``data``,
 ``evaluation``) plus the *sections of its method*: VIGOR carries ``policy`` and ``discriminator``,
-EM+D-REX also ``drex``, the trajectory BC methods ``bc``. Each section is a dataclass defined next to the
-code it configures (``vigor.policy.config``, ``vigor.discriminator.config``, a method's own module), so
-nothing here knows any method.
+EM+D-REX also ``drex``, the trajectory BC methods ``bc``. Each section is a :class:`Section` dataclass,
+defined in a module that imports no torch (``vigor.policy.config``, ``vigor.discriminator.config``, the
+methods' own in ``vigor.settings``), so nothing here knows any method.
 
 Every field is checked whenever a value is set, against its annotation:
 
@@ -13,7 +13,9 @@ Every field is checked whenever a value is set, against its annotation:
 * ``Literal["cnn", "mlp", "lstm"]``: one of the choices;
 * ``bool``, ``str``: that type.
 
-Non-finite floats are never valid. A section may add checks between its fields in a ``check(where)``
+Non-finite floats are never valid. A section (a :class:`Section` dataclass) checks each field when it is
+built and whenever the field is set, whichever path sets it (``--set``, ``--config``, a run's
+``config.yaml``, a library call). A section may add checks between its fields in a ``check(where)``
 method. Every failure is a :class:`~vigor.errors.UserError` naming the source and the key, so the CLI
 prints one line before any work starts.
 """
@@ -21,6 +23,7 @@ prints one line before any work starts.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -71,12 +74,29 @@ def quote(value: Any) -> str:
 
 
 # ------------------------------------------------------------------------------------------ core sections
+@functools.cache
+def _field_hints(cls: type) -> dict[str, Any]:
+    return {f.name: typing.get_type_hints(cls, include_extras=True)[f.name] for f in dataclasses.fields(cls)}
+
+
+class Section:
+    """The base of every config section (a dataclass): each field is checked against its annotation
+    (module docstring) when the section is built and whenever it is set, so no path can give a method an
+    out-of-range or mistyped setting (``PolicyConfig(num_components=0)`` is a ``UserError``)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        hints = _field_hints(type(self))
+        if name in hints:
+            value = _check_value(value, hints[name], name, type(self).__name__)
+        object.__setattr__(self, name, value)
+
+
 Positive = Annotated[int, Range(1)]
 Count = Annotated[int, Range(0)]
 
 
 @dataclass
-class DataConfig:
+class DataConfig(Section):
     """Which demonstrations and contexts a run uses."""
 
     demos: str = "builtin"  #: ``builtin`` (synthetic expert) or the path of a dataset ``.npz``
@@ -89,14 +109,14 @@ class DataConfig:
 
 
 @dataclass
-class EvaluationConfig:
+class EvaluationConfig(Section):
     samples_per_component: Annotated[int, Range(1, 100_000)] = 100
     #: evaluate the policies every this many iterations (and always after the last)
     every: Annotated[int, Range(1)] = 1
 
 
 @dataclass
-class Config:
+class Config(Section):
     """A whole run: the settings every run has and, in ``sections``, those of its method.
 
     A method's sections read as attributes: ``config.policy``, ``config.discriminator``, ``config.drex``.
@@ -153,8 +173,9 @@ def _check_value(value: Any, annotation: Any, key: str, source: str) -> Any:
             pass
     if annotation is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    wrong_type = not isinstance(value, annotation) or (annotation in (int, float) and isinstance(value, bool))
-    if isinstance(annotation, type) and wrong_type:
+    if isinstance(annotation, type) and (
+        not isinstance(value, annotation) or (annotation in (int, float) and isinstance(value, bool))
+    ):
         raise UserError(f"{source}: {key} must be {annotation.__name__}, got {quote(value)}")
     if isinstance(value, float) and not math.isfinite(value):
         raise UserError(f"{source}: {key}={quote(value)}: must be a finite number")

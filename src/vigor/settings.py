@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from vigor.config import Config, Range, build_config, check_sections, parse_set, read_yaml
+from vigor.config import Config, Range, Section, build_config, check_sections, parse_set, read_yaml
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
 from vigor.policy.config import PolicyConfig
@@ -44,7 +44,7 @@ DATA_LAYOUT = "data"
 
 # ------------------------------------------------------------------------------ the methods' sections
 @dataclass
-class DrexConfig:
+class DrexConfig(Section):
     """EM+D-REX (paper B.1, Table 3): EM mixtures of the demonstrations, noise-ranked samples, a ranking
     reward network (the ``discriminator`` section sets its architecture and training), then VIPS/MORE on
     ``reward_alpha * R(O) - log q(w)``."""
@@ -62,7 +62,7 @@ class DrexConfig:
 
 
 @dataclass
-class TrajectoryBCConfig:
+class TrajectoryBCConfig(Section):
     """BC(T) and BC-GMM(T) (paper B.3, Tables 6 and 7): an MLP from the context to a Gaussian (mixture)
     over ProMP weights."""
 
@@ -80,7 +80,7 @@ class TrajectoryBCConfig:
 
 
 @dataclass
-class StateBCConfig:
+class StateBCConfig(Section):
     """BC(S) and BC-GMM(S): an MLP from the observation to a Gaussian (mixture) over the action."""
 
     layers: Annotated[int, Range(0, 64)] = 2
@@ -100,7 +100,7 @@ class StateBCConfig:
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(Section):
     """The environment the state-action methods observe (``vigor.envs``): frames per observation, the
     reachers' one-hot of the target reached last, the Box Pusher's online descriptors."""
 
@@ -111,7 +111,7 @@ class EnvConfig:
 
 
 @dataclass
-class GailConfig:
+class GailConfig(Section):
     """GAIL's generator (PPO) and discriminator (imitation's ``BasicRewardNet``)."""
 
     total_timesteps: Annotated[int, Range(1, 10**10)] = 1_000_000  #: environment steps of the generator
@@ -239,6 +239,22 @@ def check_surrogate_samples(num_samples: int, dim: int) -> None:
         )
 
 
+def check_drex(config: Config) -> None:
+    """EM+D-REX's checks between sections: its ranking network learns from pairs of samples and stops
+    early on held-out pairs, and every noise level of every train context gets a ranked sample."""
+    drex, disc = config.drex, config.discriminator
+    if disc.batch_size < 2:
+        raise UserError(f"discriminator.batch_size={disc.batch_size}: D-REX ranks pairs; use at least 2")
+    if disc.validation_split == 0:
+        raise UserError("discriminator.validation_split=0: D-REX stops early on held-out pairs; use > 0")
+    per_sample = drex.noise_levels * config.data.num_train_contexts
+    if drex.num_samples < per_sample:
+        raise UserError(
+            f"drex.num_samples={drex.num_samples} is fewer than one sample per noise level and train "
+            f"context ({drex.noise_levels} x {config.data.num_train_contexts})"
+        )
+
+
 def check_env_options(env: EnvConfig, task: TaskFacts) -> None:
     """``UserError`` when ``env`` turns on an option that ``task``'s environment does not take."""
     for option in ("target_encoding", "joint_state", "online"):
@@ -259,6 +275,8 @@ def check_config(config: Config, source: str) -> None:
     method = config.method
     if method in ("vigor", "drex"):
         check_surrogate_samples(config.policy.samples_per_component, task.promp_parameters)
+    if method == "drex":
+        check_drex(config)
     if method in ("bc-t", "bc-s") and config.bc.num_components != 1:
         mixture = method.replace("bc-", "bcgmm-")
         raise UserError(

@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
-from vigor.config import Range
+from vigor.config import Range, Section
 from vigor.errors import UserError
 
 Precision = Literal["auto", "float32", "bfloat16"]
 
 
 @dataclass
-class DiscriminatorConfig:
+class DiscriminatorConfig(Section):
     """The ensemble of discriminators (paper Table 2) and how it is trained."""
 
     #: ``cnn`` (1d-CNN), ``mlp`` (shared per-step MLP) or ``lstm``

@@ -147,12 +147,6 @@ class RankingRewardEnsemble(MemberEnsemble):
         seed: int,
         device: torch.device | str | None = None,
     ) -> None:
-        if config.batch_size < 2 or config.chunk_size < 1:
-            raise UserError("discriminator.batch_size must be at least 2 (pairs) and chunk_size positive")
-        if not 0.0 < config.validation_split < 1.0:
-            raise UserError(
-                f"discriminator.validation_split must be in (0, 1) for D-REX, got {config.validation_split}"
-            )
         super().__init__(config, num_features, num_steps, seed, device)
 
     # ------------------------------------------------------------------------------------------ training

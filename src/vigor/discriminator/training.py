@@ -32,10 +32,8 @@ import torch.nn.functional as F
 
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.members import MemberEnsemble, gather_members
-from vigor.errors import UserError
 from vigor.runtime import flush_denormals
 
-LOSSES = ("stepwise", "trajectory")
 #: validation minibatches are twice the training batch size in the original
 VALIDATION_BATCH_FACTOR = 2
 #: the per-member metrics of an epoch, in the order :meth:`DiscriminatorEnsemble.fit` returns them
@@ -80,14 +78,6 @@ class DiscriminatorEnsemble(MemberEnsemble):
         seed: int,
         device: torch.device | str | None = None,
     ) -> None:
-        if config.loss not in LOSSES:
-            raise UserError(f"discriminator.loss must be one of {', '.join(LOSSES)}, got {config.loss!r}")
-        if config.batch_size < 1 or config.chunk_size < 1:
-            raise UserError("discriminator.batch_size and discriminator.chunk_size must be positive")
-        if not 0.0 <= config.validation_split < 1.0:
-            raise UserError(
-                f"discriminator.validation_split must be in [0, 1), got {config.validation_split}"
-            )
         super().__init__(config, num_features, num_steps, seed, device)
         #: persists across fits (warm start): the parameters are views of its flat buffer
         self.optimizer = self._new_optimizer()

@@ -98,8 +98,6 @@ def fit_em_mixtures(expert_weights: np.ndarray, num_components: int, seed: int) 
     from sklearn.mixture import GaussianMixture
 
     Ct, n, D = expert_weights.shape
-    if num_components < 1:
-        raise UserError(f"drex.em_components must be positive, got {num_components}")
     K = min(num_components, n)
     weights, means, variances = [], [], []
     for context in expert_weights:
@@ -174,15 +172,8 @@ def learn_reward(
     drex = config.drex
     if data.expert_weights is None:
         raise UserError(NO_WEIGHTS)
-    if drex.noise_levels < 2:
-        raise UserError(f"drex.noise_levels must be at least 2 (something to rank), got {drex.noise_levels}")
     Ct = len(data.train_contexts)
-    n = drex.num_samples // (drex.noise_levels * Ct)
-    if n < 1:
-        raise UserError(
-            f"drex.num_samples={drex.num_samples} is fewer than one sample per noise level and context "
-            f"({drex.noise_levels} x {Ct})"
-        )
+    n = drex.num_samples // (drex.noise_levels * Ct)  # at least 1 (vigor.settings.check_config)
     generator = torch.Generator().manual_seed(
         int(np.random.SeedSequence([config.seed, _RANKED_SAMPLES_STREAM]).generate_state(1)[0])
     )

@@ -5,11 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated
 
-from vigor.config import Range
+from vigor.config import Range, Section
 
 
 @dataclass
-class PolicyConfig:
+class PolicyConfig(Section):
     """Per-context Gaussian mixtures over ProMP weights and their VIPS/MORE updates."""
 
     num_components: Annotated[int, Range(1, 256)] = 5
