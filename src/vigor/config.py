@@ -29,11 +29,16 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import yaml
 
 from vigor.errors import UserError
+
+if TYPE_CHECKING:  # the sections' types, for annotations only (they import this module)
+    from vigor.discriminator.config import DiscriminatorConfig
+    from vigor.policy.config import PolicyConfig
+    from vigor.settings import DrexConfig, EnvConfig, GailConfig, StateBCConfig, TrajectoryBCConfig
 
 #: Largest config file read (bytes) and longest value quoted in an error message (characters).
 MAX_CONFIG_BYTES = 1_000_000
@@ -119,7 +124,8 @@ class EvaluationConfig(Section):
 class Config(Section):
     """A whole run: the settings every run has and, in ``sections``, those of its method.
 
-    A method's sections read as attributes: ``config.policy``, ``config.discriminator``, ``config.drex``.
+    A method's sections read as typed attributes: ``config.policy``, ``config.discriminator``, ``config.drex``
+    (an ``AttributeError`` for a section the method does not have).
     """
 
     task: str = "planar-reacher"
@@ -132,13 +138,39 @@ class Config(Section):
     #: the method's sections by name (``policy``, ``discriminator``, ...), each a dataclass
     sections: dict[str, Any] = field(default_factory=dict)
 
-    def __getattr__(self, name: str) -> Any:
+    def section(self, name: str) -> Any:
+        """The method's section ``name``; ``AttributeError`` when the method has none of that name."""
         sections = self.__dict__.get("sections", {})
         if name in sections:
             return sections[name]
         raise AttributeError(
             f"{type(self).__name__} of method {self.__dict__.get('method')!r} has no {name!r}"
         )
+
+    # the methods' sections, typed (vigor.settings.METHOD_SECTIONS says which method has which)
+    @property
+    def policy(self) -> PolicyConfig:
+        return self.section("policy")
+
+    @property
+    def discriminator(self) -> DiscriminatorConfig:
+        return self.section("discriminator")
+
+    @property
+    def drex(self) -> DrexConfig:
+        return self.section("drex")
+
+    @property
+    def bc(self) -> TrajectoryBCConfig | StateBCConfig:
+        return self.section("bc")
+
+    @property
+    def env(self) -> EnvConfig:
+        return self.section("env")
+
+    @property
+    def gail(self) -> GailConfig:
+        return self.section("gail")
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain values, the method's sections at the top level (``config.yaml``)."""
