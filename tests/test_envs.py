@@ -310,6 +310,28 @@ def test_reset_refuses_contexts_outside_the_tasks_bounds(env_id):
             env.reset(options={"context": far})
 
 
+#: contexts that are no real numbers (found by tests/test_fuzz.py: the dicts and Python complex numbers were a
+#: TypeError, a complex array lost its imaginary part in silence, text and booleans were converted)
+NOT_REAL = {
+    "dicts": lambda c: [{}] * c, "a dict": lambda c: {}, "a complex number": lambda c: 0j,
+    "complex": lambda c: np.zeros(c) + 1j, "objects": lambda c: np.array([object()] * c),
+    "text": lambda c: ["0.1"] * c, "booleans": lambda c: np.zeros(c, dtype=bool),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("bad", list(NOT_REAL))
+def test_reset_refuses_contexts_that_are_not_real_numbers(env_id, bad):
+    env = gymnasium.make(env_id)
+    context = NOT_REAL[bad](env.unwrapped.task.context_dim)
+    with pytest.raises(ValueError, match="contexts must be real numbers"):
+        env.reset(options={"context": context})
+    vec = VigorVecEnv(TASK_OF[env_id], 2, seed=0)
+    vec.set_options([{}, {"context": context}])
+    with pytest.raises(ValueError, match="contexts must be real numbers"):
+        vec.reset()
+
+
 @pytest.mark.parametrize(("env_id", "examples"), [(ENV_IDS[0], 25), (ENV_IDS[1], 15), (ENV_IDS[2], 6)])
 def test_observations_stay_finite_for_any_finite_actions(env_id, examples):
     """Random and adversarial finite actions (huge, tiny, signed zeros, extremes of float64): every

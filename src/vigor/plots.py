@@ -134,6 +134,8 @@ def plot_learning_curves(
     # a method logs only some of the panels' columns (the baselines have no discriminator)
     panels = [(label, [c for c in columns if c in rows[0]]) for label, columns in panels]
     panels = [(label, columns) for label, columns in panels if columns]
+    if not panels:  # a table of none of these columns (a damaged header) has no curve to draw
+        return
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3), squeeze=False)
     iterations = np.array([float(r["iteration"]) for r in rows])
     for ax, (label, columns) in zip(axes[0], panels, strict=True):

@@ -33,6 +33,7 @@ import json
 import math
 import os
 import pickle
+import re
 import warnings
 import zipfile
 from collections.abc import Callable, Iterator
@@ -51,6 +52,9 @@ CHECKPOINT = "state.pt"
 LOCK = ".lock"
 #: The first column of every table: ``iteration`` (metrics, timings) or ``epoch`` (reward learning).
 INDEX_COLUMNS = ("iteration", "epoch")
+#: An index as ``append_row`` writes it: ASCII digits after at most one minus (``str.isdigit`` also takes
+#: ``"²"``, which ``int`` refuses).
+_INDEX = re.compile(r"-?[0-9]+")
 _HELD_LOCKS: set[str] = set()  #: run directories whose lock this process holds
 
 
@@ -211,7 +215,7 @@ class RunDirectory:
         if not header or header[0] not in INDEX_COLUMNS or not all(header) or len(set(header)) != len(header):
             raise self.damaged(name, "damaged header (delete the file to start the table anew)")
         for number, row in enumerate(rows, start=2):
-            if len(row) != len(header) or not row[0].lstrip("-").isdigit():
+            if len(row) != len(header) or not _INDEX.fullmatch(row[0]):
                 raise self.damaged(name, f"line {number} is damaged (expected {len(header)} fields)")
             for column, value in zip(header[1:], row[1:], strict=True):
                 if value and not _is_number(value):  # every table holds numbers (empty: not evaluated)

@@ -39,6 +39,16 @@ def draw_context(task: Task, rng: np.random.Generator, contexts: np.ndarray | No
     return np.array(block[rng.integers(CONTEXT_BLOCK)], dtype=np.float64)
 
 
+def real_numbers(values: Any, what: str) -> np.ndarray:
+    """``values`` as a float64 array; ``ValueError`` naming ``what`` unless they are real numbers (integers
+    or floats; not booleans, text, complex numbers or Python objects, which a float conversion would take,
+    truncate or fail on with a ``TypeError``)."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{what} must be real numbers, got dtype {array.dtype}")
+    return array.astype(np.float64)
+
+
 class FrameStack:
     """The last ``num_frames`` frames of ``N`` episodes, ``[N, num_frames, F]``, oldest first."""
 
@@ -97,7 +107,7 @@ class EnvBatch:
         if self.dtype not in (np.float32, np.float64):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
         if contexts is not None:
-            contexts = np.array(contexts, dtype=np.float64, ndmin=2)
+            contexts = np.array(real_numbers(contexts, "contexts"), ndmin=2)
             self.task.validate_contexts(contexts)
         self.contexts = contexts
         self.num_envs = num_envs
@@ -145,10 +155,7 @@ class EnvBatch:
         """``actions`` as float64 in action units, clipped to the action space's bound (as SB3 clips its
         policies' actions; so any finite action gives finite observations). ``ValueError`` for actions
         that are not real numbers or not finite (one check over the whole batch)."""
-        array = np.asarray(actions)
-        if array.dtype.kind not in "iuf":
-            raise ValueError(f"actions must be real numbers, got dtype {array.dtype}")
-        array = array.astype(np.float64)
+        array = real_numbers(actions, "actions")
         if not np.isfinite(array).all():
             raise ValueError("actions contain NaN or infinite values")
         return np.clip(array, -self.action_bound, self.action_bound)

@@ -18,7 +18,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from vigor.envs.batch import EnvBatch
+from vigor.envs.batch import EnvBatch, real_numbers
 from vigor.tasks.base import Task
 
 
@@ -71,7 +71,7 @@ class VigorEnv(gymnasium.Env):
             raise ValueError(f"unknown reset options {sorted(options)}; the only one is 'context'")
         if context is None:
             context = self.batch.draw(self.np_random)
-        context = np.asarray(context, dtype=np.float64)
+        context = real_numbers(context, "contexts")
         if context.shape != (self.task.context_dim,):
             raise ValueError(f"a context has shape [{self.task.context_dim}], got {list(context.shape)}")
         observation = self.batch.reset(context[None])[0]

@@ -23,7 +23,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from vigor.envs.batch import EnvBatch
+from vigor.envs.batch import EnvBatch, real_numbers
 from vigor.tasks.base import Task
 
 
@@ -79,7 +79,7 @@ class VigorVecEnv(VecEnv):
         # one context per episode at each start (every T steps), then one batched reset
         contexts = np.stack(
             [
-                self.batch.draw(generator) if context is None else np.asarray(context, dtype=np.float64)
+                self.batch.draw(generator) if context is None else real_numbers(context, "contexts")
                 for generator, context in zip(self._generators, requested, strict=True)
             ]
         )

@@ -410,7 +410,10 @@ def _seed(value: Any, where: str) -> int:
 def _overrides(value: Any, where: str) -> list[str]:
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
         raise UserError(f"{where}: expected a list of key=value strings, got {quote(value)}")
-    parse_set(value)  # one line naming the bad assignment
+    try:
+        parse_set(value)
+    except UserError as error:  # it names the assignment as an option: "--set 'x': expected key=value"
+        raise UserError(f"{where}: {str(error).removeprefix('--set ')}") from None
     return list(value)
 
 
