@@ -201,8 +201,9 @@ def test_training_separates_an_easy_problem_with_both_losses() -> None:
 
 
 def test_early_stopping_bookkeeping_with_a_constant_validation_loss() -> None:
-    """lr = 0: the first warmup+1 epochs never count, the next improves on inf, then patience runs out."""
-    ensemble = _cpu(_config(num_discriminators=2, learning_rate=0.0, warmup=10, patience=10))
+    """lr = 1e-300 (a step of 0 in float32; 0 itself is no valid setting): the first warmup+1 epochs never
+    count, the next improves on inf, then patience runs out."""
+    ensemble = _cpu(_config(num_discriminators=2, learning_rate=1e-300, warmup=10, patience=10))
     before = [p.detach().clone() for p in ensemble.network.parameters()]
     metrics = ensemble.fit(*_easy_data(2))
     assert metrics["epochs"] == 21.0  # 22 executed epochs, the stopping one is not in the history

@@ -521,6 +521,7 @@ def test_checkpoints_and_run_directories(workspace, fuzz_counts):
 DAMAGED_TABLES = {
     "index column renamed": b"0,train/success_rate\n0,0.5\n",
     "index column misspelt": b"hteration,train/success_rate\n0,0.5\n",
+    "another table's index column": b"epoch,train/success_rate\n0,0.5\n",
     "superscript index": "iteration,train/success_rate\n\u00b2,0.5\n".encode(),
     "doubled minus": b"iteration,train/success_rate\n--1,0.5\n",
 }

@@ -52,6 +52,8 @@ CHECKPOINT = "state.pt"
 LOCK = ".lock"
 #: The first column of every table: ``iteration`` (metrics, timings) or ``epoch`` (reward learning).
 INDEX_COLUMNS = ("iteration", "epoch")
+#: The tables of every run, indexed by ``iteration`` (a method's own tables may count epochs).
+ITERATION_TABLES = ("metrics.csv", "timings.csv")
 #: An index as ``append_row`` writes it: ASCII digits after at most one minus (``str.isdigit`` also takes
 #: ``"²"``, which ``int`` refuses).
 _INDEX = re.compile(r"-?[0-9]+")
@@ -212,7 +214,8 @@ class RunDirectory:
             return [], []
         header, rows = lines[0], lines[1:]
         # every table starts with its integer index (iteration, or epoch for reward learning)
-        if not header or header[0] not in INDEX_COLUMNS or not all(header) or len(set(header)) != len(header):
+        index = ("iteration",) if name in ITERATION_TABLES else INDEX_COLUMNS
+        if not header or header[0] not in index or not all(header) or len(set(header)) != len(header):
             raise self.damaged(name, "damaged header (delete the file to start the table anew)")
         for number, row in enumerate(rows, start=2):
             if len(row) != len(header) or not _INDEX.fullmatch(row[0]):
