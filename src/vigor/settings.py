@@ -21,6 +21,8 @@ Example::
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -290,6 +292,18 @@ def check_config(config: Config, source: str) -> None:
         check_env_options(config.env, task)
 
 
+@functools.lru_cache(maxsize=256)
+def _packaged_values(file: Path, stamp: tuple[int, int]) -> dict[str, Any]:
+    """A packaged config's values, read once per process and version of the file (``stamp``: its
+    modification time and size): a sweep of 100 config groups would otherwise parse 200 files."""
+    return read_yaml(file)
+
+
+def _read_packaged(file: Path) -> dict[str, Any]:
+    status = file.stat()
+    return copy.deepcopy(_packaged_values(file, (status.st_mtime_ns, status.st_size)))
+
+
 def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
     """The task's data layout, then its packaged config of ``method``, each with its source for error
     messages. The layout holds only the ``data`` section and a method's config none, so that every method
@@ -297,14 +311,14 @@ def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
     facts, layers = task_facts(task), []
     data, packaged = facts.config_file(DATA_LAYOUT), facts.config_file(method)
     if data is not None:
-        values, where = read_yaml(data), f"packaged {task}/configs/{data.name}"
+        values, where = _read_packaged(data), f"packaged {task}/configs/{data.name}"
         if set(values) - {"data"}:
             raise UserError(
                 f"{where}: holds only the data section, not {', '.join(sorted(set(values) - {'data'}))}"
             )
         layers.append((values, where))
     if packaged is not None:
-        values, where = read_yaml(packaged), f"packaged {task}/configs/{packaged.name}"
+        values, where = _read_packaged(packaged), f"packaged {task}/configs/{packaged.name}"
         if "data" in values:
             raise UserError(
                 f"{where}: a method's config holds no data section (the task's is configs/data.yaml)"

@@ -36,6 +36,7 @@ from vigor.errors import UserError
 from vigor.evaluation import PolicyEvaluation
 from vigor.methods.driver import Method, RunClock
 from vigor.methods.state_action import (
+    closed_loop_bytes,
     env_options,
     envs,
     estimated_observation_size,
@@ -63,7 +64,10 @@ class StateBC(Method):
         bc, task = self.config.bc, self.task
         heads = bc.num_components * (2 * task.promp.num_dof + 1)
         parameters = mlp_parameters(estimated_observation_size(task), bc.layers, bc.width, heads)
-        return state_action_bytes(task, self.data, (bc.noisy_replays + 1) * task.num_steps, parameters)
+        samples = self.config.evaluation.samples_per_component
+        return state_action_bytes(
+            task, self.data, (bc.noisy_replays + 1) * task.num_steps, parameters
+        ) + closed_loop_bytes(task, self.data, samples, bc.width, bc.num_components)
 
     def setup(self) -> None:
         config, bc = self.config, self.config.bc

@@ -48,6 +48,7 @@ import torch
 from vigor.evaluation import PolicyEvaluation
 from vigor.methods.driver import Method, RunClock
 from vigor.methods.state_action import (
+    closed_loop_bytes,
     env_options,
     envs,
     estimated_observation_size,
@@ -136,7 +137,8 @@ class Gail(Method):
         checkpoint copies, the expert transitions (:func:`state_action_bytes`), and per round PPO's
         rollout buffer (float32 observations, actions and 6 scalars per step) and imitation's generator
         samples for the discriminator (observations twice, actions and done flags, float64, two copies
-        while they are converted). Measured against peaks in benchmarks/memory_estimate.py."""
+        while they are converted), and the evaluation (:func:`closed_loop_bytes`). Measured against peaks
+        in benchmarks/memory_estimate.py."""
         gail, task = self.config.gail, self.task
         observation, action = estimated_observation_size(task), task.promp.num_dof
         hidden = (gail.policy_layers, gail.policy_width)
@@ -147,7 +149,12 @@ class Gail(Method):
         )  # fmt: skip
         rollout = self.round_steps * (observation + action + 6) * 4
         samples = self.round_steps * (2 * observation + action + 1) * 8 * 2
-        return state_action_bytes(task, self.data, task.num_steps, parameters) + rollout + samples
+        evaluation = closed_loop_bytes(
+            task, self.data, self.config.evaluation.samples_per_component, gail.policy_width, 1
+        )
+        return (
+            state_action_bytes(task, self.data, task.num_steps, parameters) + rollout + samples + evaluation
+        )
 
     def setup(self) -> None:
         from imitation.algorithms.adversarial.gail import GAIL

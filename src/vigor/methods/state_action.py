@@ -155,6 +155,24 @@ def state_action_bytes(task: Task, data: ExperimentData, transitions_per_demo: i
     return LIBRARY_BYTES + (4 + 3) * 4 * parameters + transitions
 
 
+def closed_loop_bytes(task: Task, data: ExperimentData, num_samples: int, width: int, components: int) -> int:
+    """Working memory of :func:`evaluate_closed_loop` on the larger split: its ``E = C K S`` episodes run
+    in one batch, each with the policy's float32 activations (two hidden layers' outputs of ``width``
+    alive at once, every component's mean and std, the input), the environment's float64 arrays (the
+    observation and the stacked frames, the joint trajectory and its copy in the episode's info) and the
+    end-effector paths of all episodes at once (float64; the forward kinematics holds about four copies of
+    every joint's point per step). A BC-GMM(S) of 64 components evaluates 38,400 episodes at once: 1.3
+    GiB of these at width 2048, measured in benchmarks/memory_estimate.py."""
+    contexts = max(len(data.train_contexts), len(data.test_contexts))
+    episodes = contexts * components * num_samples
+    observation, dof, steps = estimated_observation_size(task), task.promp.num_dof, task.num_steps
+    coordinates = task.end_effector_path(torch.zeros(1, steps, dof, dtype=torch.float64)).shape[-1]
+    policy = 4 * (2 * width + 2 * components * dof + observation)
+    environment = 8 * (2 * observation + 2 * steps * dof)
+    kinematics = 4 * 8 * steps * (dof + 1) * coordinates
+    return episodes * (policy + environment + kinematics)
+
+
 def mlp_parameters(inputs: int, layers: int, width: int, outputs: int) -> int:
     """Weights and biases of an MLP of ``layers`` hidden layers of ``width``."""
     sizes = [inputs, *([width] * layers), outputs]
