@@ -225,7 +225,8 @@ def task_facts(task: str) -> TaskFacts:
     from vigor.tasks import get_task, task_spec  # a task from elsewhere: its package is imported anyway
 
     spec = task_spec(task)
-    return TaskFacts.of(get_task(task), spec.configs)
+    first = getattr(spec.make, "descriptor_variants", ("geometric",))[0]  # any variant has the same facts
+    return TaskFacts.of(get_task(task, first), spec.configs)
 
 
 # ------------------------------------------------------------------------------ checks and resolution
@@ -249,8 +250,7 @@ def check_drex(config: Config) -> None:
         raise UserError(f"discriminator.batch_size={disc.batch_size}: D-REX ranks pairs; use at least 2")
     if disc.validation_split == 0:
         raise UserError("discriminator.validation_split=0: D-REX stops early on held-out pairs; use > 0")
-    per_sample = drex.noise_levels * config.data.num_train_contexts
-    if drex.num_samples < per_sample:
+    if drex.num_samples < drex.noise_levels * config.data.num_train_contexts:
         raise UserError(
             f"drex.num_samples={drex.num_samples} is fewer than one sample per noise level and train "
             f"context ({drex.noise_levels} x {config.data.num_train_contexts})"
