@@ -284,6 +284,30 @@ def test_ctrl_c_inside_an_import_ends_at_once_and_a_swallowed_one_still_stops(tm
     assert "ran" not in result.stderr.replace("stopped before the run", "")
 
 
+def test_ctrl_c_escaping_code_run_from_a_string_still_exits_130(tmp_path):
+    """A KeyboardInterrupt that leaves ``eval``'d code (typer evaluates the command line's annotations that
+    way) sets CPython's own flag that ends the interpreter by SIGINT at exit, even after the command
+    caught it: the program's entry point ends an interrupted command itself (vigor.interrupts)."""
+    command_line = (
+        "import sys, vigor.cli\n"
+        "from vigor import interrupts\n"
+        "def command_line():\n"
+        "    try:\n"
+        '        eval(\'__import__("os").kill(__import__("os").getpid(), 2) or sum(range(10**6))\')\n'
+        "    except KeyboardInterrupt:\n"
+        "        interrupts.report()\n"
+        "        raise SystemExit(interrupts.EXIT_STATUS) from None\n"
+        "vigor.cli.main = command_line\n"
+    )
+    # run as modules (``python -m``, like the console script): with ``-c`` CPython exits on SystemExit
+    # before it reads the flag
+    (tmp_path / "plain.py").write_text(command_line + "interrupts.install()\ncommand_line()\n")
+    (tmp_path / "entry.py").write_text(command_line + "from vigor.__main__ import main\nmain()\n")
+    for module, status in (("plain", -2), ("entry", 130)):
+        result = subprocess.run([sys.executable, "-m", module], cwd=tmp_path, capture_output=True, text=True)
+        assert result.returncode == status and result.stderr == interrupts.INTERRUPTED + "\n", result
+
+
 def test_control_characters_in_an_echoed_value_are_escaped(tmp_path):
     result = vigor("train", "planar-reacher", "--demos", "\x1b[31mred\u202e.npz", cwd=tmp_path)
     assert_one_line_error(result, "\\x1b[31mred\\u202e.npz")

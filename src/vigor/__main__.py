@@ -7,9 +7,16 @@ from vigor import interrupts
 
 def main() -> None:
     interrupts.install()
-    from vigor.cli import main as command_line
+    try:
+        from vigor.cli import main as command_line
 
-    command_line()
+        command_line()
+    except KeyboardInterrupt:  # between the handler and the command line's own try
+        interrupts.exit_interrupted()
+    except SystemExit as end:
+        if interrupts.interrupted() and end.code == interrupts.EXIT_STATUS:
+            interrupts.exit_interrupted()
+        raise
 
 
 if __name__ == "__main__":

@@ -10,13 +10,19 @@ were seen by sending SIGINT to ``vigor train`` at 20 ms steps of its start-up on
   SIGINT after our own exit status 130; raised in importlib's module-lock callback it was swallowed
   ("Exception ignored") and the run went on to the end;
 * in any other callback that cannot raise (``__del__``, weak-reference callbacks): swallowed the same way;
-* while the interpreter exits: killed by SIGINT after the command had finished.
+* while the interpreter exits: killed by SIGINT after the command had finished;
+* in code run from a string (``eval``/``exec``: typer evaluates the command line's annotations,
+  dataclasses write their methods that way): a ``KeyboardInterrupt`` leaving such code sets CPython's
+  own "unhandled KeyboardInterrupt" flag, which no later ``except`` clears, so the interpreter ends by
+  SIGINT at exit (status -2) after printing our line and raising ``SystemExit(130)``.
 
 So :func:`install` replaces the default handler: in the import system it reports and ends the process at
 once (an import changes no file); elsewhere it raises ``KeyboardInterrupt`` as before, so that cleanups
 run (a sweep kills its workers, a lock is released), and remembers that it did, so that a swallowed
 interrupt still stops the command at the next place that asks (:func:`raise_if_interrupted`, at the
-start of a run's safe points). :func:`finish` ignores SIGINT once the command is over.
+start of a run's safe points). :func:`finish` ignores SIGINT once the command is over, and
+:func:`exit_interrupted` ends an interrupted command, once its cleanups ran, without the interpreter's
+own exit (which would read that flag).
 """
 
 from __future__ import annotations
@@ -41,15 +47,29 @@ def _in_import_system(frame: FrameType | None) -> bool:
     return False
 
 
-def stop_now() -> None:
-    """Print the one line and end the process with status 130, running no further Python code."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
-        except (OSError, ValueError):  # a closed or broken pipe: the line still goes to stderr below
+        except (OSError, ValueError):  # a closed or broken pipe: what is left goes to stderr by os.write
             pass
+
+
+def stop_now() -> None:
+    """Print the one line and end the process with status 130, running no further Python code."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _flush()
     os.write(2, (INTERRUPTED + "\n").encode())
+    os._exit(EXIT_STATUS)
+
+
+def exit_interrupted() -> None:
+    """End an interrupted command with status 130 after its cleanups ran (the ``finally`` blocks and
+    context managers a ``KeyboardInterrupt`` passed through): the one line (once), the streams flushed,
+    then ``os._exit``, since the interpreter's own exit may end the process by SIGINT instead (the
+    module docstring's last case). The program's entry point calls it; the library never does."""
+    report()
+    _flush()
     os._exit(EXIT_STATUS)
 
 
