@@ -46,6 +46,7 @@ def main() -> None:
     args = parser.parse_args()
     configure_threads()
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     config = resolve_config(args.task, "gail", overrides=[f"seed={args.seed}"])
     task, data = prepare(config)
@@ -65,6 +66,7 @@ def main() -> None:
                                     "vf": [gail.policy_width] * gail.policy_layers},
                        "log_std_init": log_std},
     )  # fmt: skip
+    ppo.set_logger(Logger(None, []))  # SB3's default logger makes a folder in the temp directory
     print(
         f"{args.task}: PPO on the environment's own reward, experts' mean |action| {typical:.3f} "
         f"(normalised), log_std_init {log_std:.2f} (std {math.exp(log_std):.3f}), seed {args.seed}"

@@ -15,6 +15,7 @@ from vigor.config import Config, DataConfig
 from vigor.demos import load_demos
 from vigor.demos.split import split_data
 from vigor.envs import EnvBatch, VigorEnv, demonstration_transitions, replay_transitions
+from vigor.methods.state_action import imitation_logger
 from vigor.tasks import get_task
 
 
@@ -139,6 +140,7 @@ def test_transitions_feed_imitations_behavioural_cloning():
         rng=np.random.default_rng(0),
         batch_size=60,
         device="cpu",
+        custom_logger=imitation_logger(None),  # imitation's default makes a folder in the temp directory
     )
     trainer.train(n_batches=3)
 

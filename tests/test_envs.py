@@ -14,6 +14,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.logger import Logger
 
 import vigor.envs
 from vigor.demos import load_demos
@@ -255,6 +256,7 @@ def test_vector_env_serves_stable_baselines3_ppo():
     vec = VigorVecEnv("planar-reacher", 4, seed=0, normalize_actions=True)
     assert vec.get_attr("render_mode") == [None] * 4 and vec.env_is_wrapped(gymnasium.Wrapper) == [False] * 4
     model = PPO("MlpPolicy", vec, n_steps=30, batch_size=60, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder in the temp directory
     model.learn(total_timesteps=240)
     assert model.num_timesteps == 240
 
