@@ -4,7 +4,9 @@ through the CLI (run directory contract, determinism, resume, missing weights)."
 from __future__ import annotations
 
 import csv
+import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +21,12 @@ from vigor.methods import METHODS, driver
 from vigor.methods.bc_trajectory import (
     TrajectoryBC,
     TrajectoryBCConfig,
+    TrajectoryBCTrainer,
     TrajectoryMixtureBC,
     fit_trajectory_bc,
     log_every,
 )
-from vigor.optim import Adam
+from vigor.optim import Adam, EarlyStopping
 from vigor.policy.mdn import MixtureDensityMLP
 from vigor.runner import prepare, resolve_config, train
 from vigor.runs import RunDirectory
@@ -150,13 +153,73 @@ def test_bc_gmm_recovers_both_modes_and_bc_averages_them():
     assert single.metrics()["bc/mean_log_std"] > 0.0  # the unimodal Gaussian covers both modes instead
 
 
+def _trainer(seed: int = 0, **changes) -> TrajectoryBCTrainer:
+    """A small trainer on the bimodal data (48 demonstrations, 6 minibatches per epoch), patience 3; the
+    initial weights and the shuffles from ``seed``."""
+    contexts, weights, _ = _bimodal_data()
+    settings = {"layers": 1, "width": 8, "epochs": 100000, "patience": 3, "learning_rate": 0.3}
+    bc = TrajectoryBCConfig(**{**settings, "batch_size": 8, **changes})
+    inputs = torch.as_tensor(contexts, dtype=torch.float32).repeat_interleave(weights.shape[1], dim=0)
+    targets = torch.as_tensor(weights.reshape(-1, weights.shape[-1]), dtype=torch.float32)
+    torch.manual_seed(seed)  # the initial weights
+    return TrajectoryBCTrainer(inputs, targets, bc, torch.Generator().manual_seed(seed))
+
+
 def test_early_stopping_stops_and_keeps_the_best_parameters():
     contexts, weights, _ = _bimodal_data()
     bc = TrajectoryBCConfig(layers=1, width=8, epochs=100000, patience=3, learning_rate=0.3, batch_size=8)
     trainer = fit_trajectory_bc(contexts, weights, bc)
     assert trainer.stopped and trainer.epoch < bc.epochs
     loss = trainer.net.loss_terms(trainer.inputs, trainer.targets, bc.entropy_weight)["loss"]
-    assert loss == pytest.approx(trainer.early.best_loss)
+    assert loss == pytest.approx(float(trainer.early.best_loss[0]))
+
+
+def test_early_stopping_is_the_shared_one_and_stops_after_patience_epochs_without_improvement(monkeypatch):
+    """The trainer's early stopping is :class:`vigor.optim.EarlyStopping` with one member and no warmup:
+    on a scripted loss, the first epoch counts, only a strictly lower loss improves, and ``patience``
+    epochs after the best one training stops with the best epoch's parameters back."""
+    trainer = _trainer(learning_rate=0.01)
+    assert isinstance(trainer.early, EarlyStopping) and trainer.early.active.shape == (1,)
+    # epoch:  0    1    2    3    4    5 (best)  6    7    8: the third epoch without a better loss
+    losses = iter([5.0, 4.0, 3.0, 3.5, 3.0, 2.9, 4.0, 2.95, math.nan, 1.0])
+    after_epoch = []  # the parameters after every epoch, when its loss is computed
+
+    def scripted_loss(x, y, entropy_weight):
+        after_epoch.append(trainer.net.params.clone())
+        return {"loss": next(losses)}
+
+    monkeypatch.setattr(trainer.net, "loss_terms", scripted_loss)
+    assert trainer.train(100) == 9  # the stopping epoch counts as run
+    assert trainer.stopped and trainer.done and trainer.epoch == 9 and trainer.train(5) == 0
+    early = trainer.early
+    assert early.best_epoch.tolist() == [5] and early.best_loss.tolist() == [2.9]
+    assert early.epochs.tolist() == [8]  # the history excludes the stopping epoch
+    assert torch.equal(trainer.net.params, after_epoch[5]) and not torch.equal(after_epoch[5], after_epoch[8])
+
+
+def test_early_stopping_state_resumes_bit_identically():
+    """A checkpoint of a run that stops early, taken one epoch after its best, continues as the
+    uninterrupted run."""
+    uninterrupted = _trainer()
+    while not uninterrupted.done:
+        uninterrupted.train(1)  # in the same blocks as the interrupted run: they draw the shuffles
+    (best,) = uninterrupted.early.best_epoch.tolist()
+    assert uninterrupted.stopped and uninterrupted.epoch == best + 1 + 3  # patience 3
+    cut = _trainer()
+    for _ in range(best + 2):  # one epoch without improvement behind it
+        cut.train(1)
+    assert cut.early.patience.tolist() == [2]
+    buffer = io.BytesIO()
+    torch.save(cut.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    resumed = _trainer(seed=123)  # everything must come from the checkpoint
+    resumed.load_state_dict(state)
+    while not resumed.done:
+        resumed.train(1)
+    assert (resumed.epoch, resumed.stopped) == (uninterrupted.epoch, uninterrupted.stopped)
+    assert torch.equal(resumed.net.params, uninterrupted.net.params)
+    assert resumed.early.best_loss.tolist() == uninterrupted.early.best_loss.tolist()
 
 
 def test_log_blocks():

@@ -1,4 +1,5 @@
-"""The project's Adam: torch's update rule (no weight decay) over parameters kept in ONE flat buffer.
+"""The project's Adam: torch's update rule (no weight decay) over parameters kept in ONE flat buffer, and
+the early stopping that snapshots that buffer (:class:`EarlyStopping`).
 
 Two uses share it:
 
@@ -10,12 +11,15 @@ Two uses share it:
   structure, one step count, and one fused kernel per step where torch has ``torch._fused_adam_``.
 
 Keeping the parameters in one buffer makes a step a fixed handful of tensor operations whatever the number
-of parameter tensors, which matters because both uses are dominated by per-step overhead.
+of parameter tensors, which matters because both uses are dominated by per-step overhead. The synthetic
+Planar Reacher expert's trajectory optimisation uses it too (``torch.optim`` imports ``torch._dynamo``,
+over a second on first use).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
+from collections.abc import Iterable, Sequence
 
 import torch
 
@@ -178,3 +182,131 @@ class Adam:
         self.steps.copy_(state["steps"] if "steps" in state else state["step"])
         self.exp_avg.copy_(state["exp_avg"])
         self.exp_avg_sq.copy_(state["exp_avg_sq"])
+
+
+# ------------------------------------------------------------------------------------- early stopping
+def broadcast_members(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``[E]`` -> ``[E, 1, ..., 1]`` broadcastable against ``like`` (leading member dimension)."""
+    return mask.view(-1, *([1] * (like.dim() - 1)))
+
+
+class EarlyStopping:
+    """Early stopping over the epochs of one fit, with best-weight snapshots of an :class:`Adam`'s buffer.
+
+    Per member for an optimiser with ``num_members=E`` (the ensembles); else the one model is member 0 of
+    ``E = 1``. All state tensors are ``[E]``, one value per member.
+
+    The first ``warmup + 1`` epochs never count (``warmup=-1``: counting from the first epoch). Afterwards
+    an improvement (strictly lower) of a member's loss snapshots the member (its parameters and buffers)
+    and resets its patience; anything else, NaN included, costs one patience, and at 0 the member stops,
+    gets its best snapshot back (the weights at construction if it never improved) and stays frozen for
+    the rest of the fit. The epoch that triggers a stop is not part of the member's history: neither its
+    epoch count :attr:`epochs` nor its recorded metrics include it. A member that runs out of epochs keeps
+    its last weights unless the caller restores it (:meth:`restore`). The caller moves :attr:`epoch`.
+
+    Args:
+        optimizer: the fit's :class:`Adam`; its flat buffer ``[P_total]`` is what is snapshot.
+        buffers: the network's buffers (batch-norm statistics, leading member dimension with
+            ``num_members``), snapshot with the parameters.
+        warmup, patience: the settings above.
+        metrics: names of the per-member metrics to record for every counted epoch (see :attr:`last`).
+        loss_dtype: of :attr:`best_loss`; float64 keeps a loss computed as a Python float exact.
+    """
+
+    #: the tensors in :meth:`state_dict` (besides ``epoch``, ``warmup``, ``last_<metric>``, ``best_buffers``)
+    _SAVED_TENSORS = ("active", "has_best", "best_loss", "best_epoch", "patience", "epochs", "best_params")
+
+    def __init__(
+        self,
+        optimizer: Adam,
+        buffers: Sequence[torch.Tensor],
+        warmup: int,
+        patience: int,
+        metrics: Iterable[str] = (),
+        loss_dtype: torch.dtype = torch.float32,
+    ) -> None:
+        E, device = optimizer.num_members or 1, optimizer.flat.device
+
+        def full(value: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            return torch.full((E,), value, dtype=dtype, device=device)
+
+        self.optimizer, self.buffers, self.max_patience = optimizer, list(buffers), patience
+        self.epoch = 0  #: the next epoch to run
+        self.warmup = warmup  #: epochs still to run before validation counts (negative: counting)
+        self.active = full(True, torch.bool)  #: members still training
+        self.has_best = full(False, torch.bool)  #: members with a best validation snapshot
+        self.best_loss = full(math.inf, loss_dtype)
+        self.best_epoch = full(-1, torch.int64)  #: the epoch of the best loss (-1: none yet)
+        self.patience = full(patience, torch.int64)  #: epochs left without improvement
+        self.epochs = full(0, torch.int64)  #: recorded epochs
+        #: the metrics of each member's last recorded epoch (NaN before the first)
+        self.last = {name: full(math.nan) for name in metrics}
+        self.best_params = optimizer.flat.clone()  #: ``[P_total]``
+        self.best_buffers = [b.clone() for b in self.buffers]
+
+    @property
+    def counting(self) -> bool:
+        """Whether the validation loss of the coming epoch counts (the warmup is over)."""
+        return self.warmup < 0
+
+    def update(self, validation_loss: torch.Tensor | None, metrics: dict[str, torch.Tensor]) -> None:
+        """End an epoch (without moving :attr:`epoch`): ``validation_loss`` ``[E]`` where it counts, ``None``
+        for a warmup epoch or without a validation set; ``metrics`` the epoch's ``[E]`` values of every
+        metric."""
+        if validation_loss is None:
+            self.warmup -= 1
+            stop = torch.zeros_like(self.active)
+        else:
+            improved = self.active & (validation_loss < self.best_loss)
+            self.best_loss = torch.where(improved, validation_loss, self.best_loss)
+            self.best_epoch = torch.where(improved, self.epoch, self.best_epoch)
+            self.has_best |= improved
+            if bool(improved.any()):
+                self._snapshot(improved)
+            self.patience = torch.where(improved, self.max_patience, self.patience - self.active.long())
+            stop = self.active & ~improved & (self.patience <= 0)
+        recorded = self.active & ~stop
+        self.epochs += recorded.long()
+        self.last = {name: torch.where(recorded, metrics[name], value) for name, value in self.last.items()}
+        if bool(stop.any()):
+            self.restore(stop)
+        self.active &= ~stop
+
+    def _copy(self, members: torch.Tensor, dst: torch.Tensor, src: torch.Tensor, flat: bool) -> None:
+        """``dst = src`` for the ``members`` (``[E]`` bool) only; ``flat``: the tensors are ``[P_total]``
+        like the flat buffer, else a buffer (leading member dimension with ``num_members``)."""
+        if self.optimizer.num_members is None:  # the one model: a plain copy, if at all
+            if bool(members[0]):
+                dst.copy_(src)
+            return
+        mask = self.optimizer.expand(members) if flat else broadcast_members(members, dst)
+        dst.copy_(torch.where(mask, src, dst))
+
+    def _snapshot(self, members: torch.Tensor) -> None:
+        self._copy(members, self.best_params, self.optimizer.flat, True)
+        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
+            self._copy(members, snapshot, b, False)
+
+    def restore(self, members: torch.Tensor) -> None:
+        """Give the ``members`` (``[E]`` bool) their best snapshot back."""
+        self._copy(members, self.optimizer.flat, self.best_params, True)
+        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
+            self._copy(members, b, snapshot, False)
+
+    def state_dict(self) -> dict:
+        """Copies on the CPU (the fit goes on changing its tensors in place)."""
+        state = {name: getattr(self, name) for name in ("epoch", "warmup", *self._SAVED_TENSORS)}
+        state.update({f"last_{name}": value for name, value in self.last.items()})
+        state = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
+        state["best_buffers"] = [b.detach().cpu().clone() for b in self.best_buffers]
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (the optimiser and the networks are restored separately)."""
+        self.epoch, self.warmup = state["epoch"], state["warmup"]
+        for name in self._SAVED_TENSORS:
+            getattr(self, name).copy_(state[name])
+        for name, value in self.last.items():
+            value.copy_(state[f"last_{name}"])
+        for b, saved in zip(self.best_buffers, state["best_buffers"], strict=True):
+            b.copy_(saved)

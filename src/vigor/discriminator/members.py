@@ -4,8 +4,9 @@
 :class:`MemberEnsemble` owns the :class:`~vigor.discriminator.nets.EnsembleDiscriminator`, one generator per
 member for its initial weights and its shuffles, the dropout masks, the training epoch loop (per-member
 minibatch orders, masked Adam steps, frozen batch-norm statistics of stopped members), the inference network
-of the reward pass, input checks and the checkpoint state. :class:`EarlyStopping` is the per-member early
-stopping of one fit, with best-weight snapshots. A subclass adds its loss, its data layout and its metrics.
+of the reward pass, input checks and the checkpoint state; :meth:`MemberEnsemble._early_stopping` makes the
+per-member early stopping of one fit (:class:`vigor.optim.EarlyStopping`, with best-weight snapshots, shared
+with trajectory BC). A subclass adds its loss, its data layout and its metrics.
 
 Every member only reads and writes its own slice of every parameter and buffer (the leading dimension), so
 member ``e`` trains as it would alone (up to float rounding): its weights and shuffles come from generators
@@ -17,7 +18,6 @@ gradient. Only the dropout masks of all members come from one stream.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Iterable, Sequence
 from copy import deepcopy
 
@@ -28,18 +28,13 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.dropout import DropoutMasks
 from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.errors import UserError
-from vigor.optim import Adam
+from vigor.optim import Adam, EarlyStopping, broadcast_members
 
 
 # -------------------------------------------------------------------------------------------- helpers
 def default_device() -> torch.device:
     """CUDA when available, else CPU (chosen once per ensemble; CUDA is never required)."""
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def broadcast_members(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """``[E]`` -> ``[E, 1, ..., 1]`` broadcastable against ``like`` (leading member dimension)."""
-    return mask.view(-1, *([1] * (like.dim() - 1)))
 
 
 def gather_members(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -84,112 +79,6 @@ def training_autocast(config: DiscriminatorConfig, device: torch.device) -> torc
     a no-op otherwise. It speeds up the training steps of the large Box Pusher networks (BENCHMARKS.md)."""
     dtype = resolve_precision(config.training_precision, device, "training_precision")
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
-
-
-# ------------------------------------------------------------------------------------- early stopping
-class EarlyStopping:
-    """Per-member early stopping over the epochs of one fit (tensors: ``[E]``, one value per member).
-
-    The first ``warmup + 1`` epochs never count. Afterwards an improvement of a member's validation loss
-    snapshots the member (its parameters and batch-norm statistics) and resets its patience; anything else
-    costs one patience, and at 0 the member stops, gets its best snapshot back and stays frozen for the rest
-    of the fit. The epoch that triggers a stop is not part of the member's history: neither its epoch
-    count nor its recorded metrics include it.
-
-    Args:
-        optimizer: the fit's :class:`~vigor.optim.Adam` (per member); its flat buffer is what is snapshot.
-        buffers: the network's buffers (batch-norm statistics), snapshot with the parameters.
-        warmup, patience: the settings above.
-        metrics: names of the per-member metrics to record for every counted epoch (see :attr:`last`).
-    """
-
-    #: the tensors in :meth:`state_dict` (besides ``epoch``, ``warmup``, ``last_<metric>``, ``best_buffers``)
-    _SAVED_TENSORS = ("active", "has_best", "best_loss", "best_epoch", "patience", "epochs", "best_params")
-
-    def __init__(
-        self,
-        optimizer: Adam,
-        buffers: Sequence[torch.Tensor],
-        warmup: int,
-        patience: int,
-        metrics: Iterable[str],
-    ) -> None:
-        E, device = optimizer.num_members, optimizer.flat.device
-
-        def full(value: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-            return torch.full((E,), value, dtype=dtype, device=device)
-
-        self.optimizer, self.buffers, self.max_patience = optimizer, list(buffers), patience
-        self.epoch = 0  #: the next epoch to run
-        self.warmup = warmup  #: epochs still to run before validation counts (negative: counting)
-        self.active = full(True, torch.bool)  #: members still training
-        self.has_best = full(False, torch.bool)  #: members with a best validation snapshot
-        self.best_loss = full(math.inf)
-        self.best_epoch = full(-1, torch.int64)
-        self.patience = full(patience, torch.int64)  #: epochs left without improvement
-        self.epochs = full(0, torch.int64)  #: recorded epochs
-        #: the metrics of each member's last recorded epoch (NaN before the first)
-        self.last = {name: full(math.nan) for name in metrics}
-        self.best_params = optimizer.flat.clone()
-        self.best_buffers = [b.clone() for b in self.buffers]
-
-    @property
-    def counting(self) -> bool:
-        """Whether the validation loss of the coming epoch counts (the warmup is over)."""
-        return self.warmup < 0
-
-    def update(self, validation_loss: torch.Tensor | None, metrics: dict[str, torch.Tensor]) -> None:
-        """End an epoch (without moving :attr:`epoch`): ``validation_loss`` ``[E]`` where it counts, ``None``
-        for a warmup epoch or without a validation set; ``metrics`` the epoch's values of every metric."""
-        if validation_loss is None:
-            self.warmup -= 1
-            stop = torch.zeros_like(self.active)
-        else:
-            improved = self.active & (validation_loss < self.best_loss)
-            self.best_loss = torch.where(improved, validation_loss, self.best_loss)
-            self.best_epoch = torch.where(improved, self.epoch, self.best_epoch)
-            self.has_best |= improved
-            if bool(improved.any()):
-                self._snapshot(improved)
-            self.patience = torch.where(improved, self.max_patience, self.patience - self.active.long())
-            stop = self.active & ~improved & (self.patience <= 0)
-        recorded = self.active & ~stop
-        self.epochs += recorded.long()
-        self.last = {name: torch.where(recorded, metrics[name], value) for name, value in self.last.items()}
-        if bool(stop.any()):
-            self.restore(stop)
-        self.active &= ~stop
-
-    def _snapshot(self, members: torch.Tensor) -> None:
-        opt = self.optimizer
-        self.best_params.copy_(torch.where(opt.expand(members), opt.flat, self.best_params))
-        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
-            snapshot.copy_(torch.where(broadcast_members(members, b), b, snapshot))
-
-    def restore(self, members: torch.Tensor) -> None:
-        """Give the ``members`` (``[E]`` bool) their best snapshot back."""
-        opt = self.optimizer
-        opt.flat.copy_(torch.where(opt.expand(members), self.best_params, opt.flat))
-        for snapshot, b in zip(self.best_buffers, self.buffers, strict=True):
-            b.copy_(torch.where(broadcast_members(members, b), snapshot, b))
-
-    def state_dict(self) -> dict:
-        """Copies on the CPU (the fit goes on changing its tensors in place)."""
-        state = {name: getattr(self, name) for name in ("epoch", "warmup", *self._SAVED_TENSORS)}
-        state.update({f"last_{name}": value for name, value in self.last.items()})
-        state = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
-        state["best_buffers"] = [b.detach().cpu().clone() for b in self.best_buffers]
-        return state
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict` (the optimiser and the networks are restored separately)."""
-        self.epoch, self.warmup = state["epoch"], state["warmup"]
-        for name in self._SAVED_TENSORS:
-            getattr(self, name).copy_(state[name])
-        for name, value in self.last.items():
-            value.copy_(state[f"last_{name}"])
-        for b, saved in zip(self.best_buffers, state["best_buffers"], strict=True):
-            b.copy_(saved)
 
 
 # ------------------------------------------------------------------------------------------- ensemble

@@ -40,7 +40,6 @@ progress is reported in epochs).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -48,7 +47,7 @@ import torch
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
 from vigor.methods.driver import Method
-from vigor.optim import Adam
+from vigor.optim import Adam, EarlyStopping
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.mdn import MixtureDensityMLP
 from vigor.runtime import PhaseTimer, flush_denormals, seed_everything
@@ -66,13 +65,6 @@ def check_bc_config(bc: TrajectoryBCConfig, num_examples: int) -> None:
         raise UserError(
             f"bc.batch_size={bc.batch_size}: must be between 1 and the {num_examples} demonstrations"
         )
-
-
-@dataclass
-class _EarlyStopping:
-    best_loss: float = math.inf
-    best_params: torch.Tensor | None = None
-    bad_epochs: int = 0
 
 
 class TrajectoryBCTrainer:
@@ -98,7 +90,12 @@ class TrajectoryBCTrainer:
         self.generator = generator
         self.epoch = 0  #: completed epochs
         self.stopped = False  #: early stopping ended the training
-        self.early = _EarlyStopping()
+        #: with ``bc.patience``: on the full-data training loss (a Python float, hence float64), no warmup
+        self.early = (
+            EarlyStopping(self.optimizer, (), warmup=-1, patience=bc.patience, loss_dtype=torch.float64)
+            if bc.patience
+            else None
+        )
 
     @property
     def steps_per_epoch(self) -> int:
@@ -116,7 +113,7 @@ class TrajectoryBCTrainer:
         N, B, S = len(self.inputs), self.bc.batch_size, self.steps_per_epoch
         order = torch.rand(num_epochs, N, generator=self.generator).argsort(dim=1)[:, : S * B].reshape(-1, B)
         batches = zip(self.inputs[order].unbind(0), self.targets[order].unbind(0), strict=True)
-        step, weight, patience = self.net.loss_and_grad, self.bc.entropy_weight, self.bc.patience
+        step, weight = self.net.loss_and_grad, self.bc.entropy_weight
         update = self.optimizer.step
         ran = 0
         # Adam's moments of near-zero gradients become subnormal floats late in training, which the CPU
@@ -127,25 +124,21 @@ class TrajectoryBCTrainer:
                 update()
                 if i % S == 0:
                     ran += 1
-                    if patience and self._stop_early():
+                    if self.early is not None and self._stop_early():
                         break
         self.epoch += ran
         return ran
 
     def _stop_early(self) -> bool:
-        """After an epoch: track the best full-data training loss; on ``patience`` epochs without a better
-        one, restore the best parameters and stop."""
+        """After an epoch: :attr:`early` (one member) tracks the best full-data training loss; after
+        ``patience`` epochs without a strictly better one it restores the best parameters (those at the
+        start if none was finite) and training stops. Running out of epochs keeps the last parameters."""
         loss = self.net.loss_terms(self.inputs, self.targets, self.bc.entropy_weight)["loss"]
         early = self.early
-        if loss < early.best_loss:
-            early.best_loss, early.best_params, early.bad_epochs = loss, self.net.params.clone(), 0
-            return False
-        early.bad_epochs += 1
-        if early.bad_epochs < self.bc.patience:
-            return False
-        self.net.params.copy_(early.best_params)
-        self.stopped = True
-        return True
+        early.update(torch.tensor([loss], dtype=torch.float64), {})
+        early.epoch += 1  # the completed epochs, as :attr:`epoch` counts them
+        self.stopped = not bool(early.active[0])
+        return self.stopped
 
     def metrics(self) -> dict[str, float]:
         terms = self.net.loss_terms(self.inputs, self.targets, self.bc.entropy_weight)
@@ -168,18 +161,13 @@ class TrajectoryBCTrainer:
         return self.net.distribution(contexts.reshape(len(contexts), -1).float())[2]
 
     def state_dict(self) -> dict:
-        early = self.early
         return {
             "epoch": self.epoch,
             "stopped": self.stopped,
             "params": self.net.params.clone(),
             "adam": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
-            "early_stopping": {
-                "best_loss": early.best_loss,
-                "best_params": None if early.best_params is None else early.best_params.clone(),
-                "bad_epochs": early.bad_epochs,
-            },
+            "early_stopping": None if self.early is None else self.early.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -189,7 +177,8 @@ class TrajectoryBCTrainer:
         self.net.params.copy_(state["params"])
         self.optimizer.load_state_dict(state["adam"])
         self.generator.set_state(state["generator"])
-        self.early = _EarlyStopping(**state["early_stopping"])
+        if self.early is not None:
+            self.early.load_state_dict(state["early_stopping"])
 
 
 def demonstration_examples(data: ExperimentData, source: str) -> tuple[torch.Tensor, torch.Tensor]:

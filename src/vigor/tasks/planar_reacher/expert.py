@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from vigor.optim import Adam
 from vigor.tasks.base import ExpertDemonstrations
 from vigor.tasks.planar_reacher.task import NUM_LINKS, PlanarReacher
 
@@ -271,15 +272,15 @@ def _refine_weights(
     (soft-)closest distance to target 1 and the final distance to target 2 beyond ``MARGIN_RADIUS`` and
     ``tracking`` the mean squared joint deviation from the raw trajectory (it keeps the mode's shape). Every
     demonstration has its own loss term and Adam is element-wise, so demonstrations do not interact.
-    Adam is written out because ``torch.optim`` imports ``torch._dynamo`` (over a second on first use).
+    Adam is the project's (:class:`vigor.optim.Adam`, torch's update rule without importing ``torch.optim``,
+    whose ``torch._dynamo`` costs over a second on first use), with the gradient written into its buffer.
     """
     params = torch.tensor(task.promp.fit(raw, ridge=1e-6), dtype=torch.float64, requires_grad=True)
     raw_t = torch.as_tensor(raw, dtype=torch.float64)
     contexts_t = torch.as_tensor(contexts, dtype=torch.float64)
-    first_moment = torch.zeros_like(params)
-    second_moment = torch.zeros_like(params)
-    beta_1, beta_2, eps = 0.9, 0.999, 1e-8
-    for step in range(1, steps + 1):
+    grad = torch.zeros_like(params)  # [B, D], filled before every step
+    adam = Adam(params, lr, grad=grad)
+    for _ in range(steps):
         angles = task.trajectories(params)  # [B, T, 5]
         distances = task.target_distances(angles, contexts_t)  # [B, T, 2]
         # Soft minimum over time of the distance to target 1 (it may be reached at any step).
@@ -288,10 +289,7 @@ def _refine_weights(
             torch.relu(closest_1 - MARGIN_RADIUS) ** 2 + torch.relu(distances[:, -1, 1] - MARGIN_RADIUS) ** 2
         )
         tracking = ((angles - raw_t) ** 2).mean(dim=(1, 2))
-        (grad,) = torch.autograd.grad((10.0 * miss + 0.1 * tracking).sum(), params)
-        with torch.no_grad():
-            first_moment.mul_(beta_1).add_(grad, alpha=1 - beta_1)
-            second_moment.mul_(beta_2).addcmul_(grad, grad, value=1 - beta_2)
-            denominator = (second_moment / (1 - beta_2**step)).sqrt_().add_(eps)
-            params.addcdiv_(first_moment, denominator, value=-lr / (1 - beta_1**step))
+        (step_grad,) = torch.autograd.grad((10.0 * miss + 0.1 * tracking).sum(), params)
+        grad.copy_(step_grad)
+        adam.step()  # updates ``params`` in place (it is Adam's flat buffer)
     return params.detach().numpy().copy()
