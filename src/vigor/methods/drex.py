@@ -318,14 +318,13 @@ class Drex(Method):
 
     def state_dict(self) -> dict:
         return {
+            "policies": self._policies.state_dict(),
             "reward": self.reward.state_dict(),
             "reward_learning": self.reward_learning,
             "generator": self.generator.get_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if "reward" not in state:
-            raise UserError("checkpoint holds no D-REX reward networks (is this a drex run?)")
         self._policies = GaussianMixtures.from_state_dict(state["policies"])
         self.reward.load_state_dict(state["reward"])
         self.reward_learning = state["reward_learning"]

@@ -13,9 +13,12 @@ everything else, the same for every method:
    ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
 4. ``summary.json`` and the plots of the final policies.
 
-A checkpoint is the method's :meth:`Method.state_dict` plus what the driver adds: ``iteration`` (completed
-iterations), ``elapsed_s``, torch's global generator state and ``policies`` (the current policies, which
-``vigor evaluate`` and ``vigor plot`` read for every method).
+A checkpoint is the method's :meth:`Method.state_dict` plus the driver's own entries (:data:`DRIVER_ENTRIES`:
+completed iterations, wall time, torch's global generator, the settings it was made with), which the
+method never reads. Before a checkpoint is restored, its method entries are checked against the state of
+the freshly set-up method (:func:`state_mismatch`): a checkpoint that does not fit the run is refused as
+a damaged file, in one line; an exception raised by the method's own :meth:`~Method.load_state_dict`
+after that is a bug of the method and surfaces as its traceback.
 """
 
 from __future__ import annotations
@@ -111,11 +114,14 @@ class Method(ABC):
     @abstractmethod
     def state_dict(self) -> dict[str, Any]:
         """Everything :meth:`load_state_dict` needs to continue bit-identically (tensors, numbers, strings
-        and plain containers only)."""
+        and plain containers only; torch loads checkpoints with ``weights_only=True``). The same keys from
+        :meth:`setup` on, and a tensor keeps its shape and dtype: the driver checks a checkpoint against
+        the fresh state before it restores it (:func:`state_mismatch`)."""
 
     @abstractmethod
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a checkpoint (it also holds the driver's entries, see the module docstring)."""
+        """Restore what :meth:`state_dict` returned (after :meth:`setup`; the checkpoint's keys and tensor
+        shapes are already checked). An exception raised here is a bug of the method."""
 
     # ------------------------------------------------------------------ what a method may change
     def prepare(
@@ -201,13 +207,14 @@ def train(
     resume: bool = False,
     progress: ProgressCallback | None = None,
     memory_limit: int | None = None,
+    plots: bool = True,
 ) -> dict[str, Any]:
     """Run ``method`` to the end in ``run`` (module docstring); returns the summary. Holds the run's lock;
     SIGTERM and SIGINT end it at the next safe point with :class:`~vigor.errors.RunInterrupted`; a peak
     resident memory above ``memory_limit`` bytes ends it after the iteration's checkpoint with a
-    ``UserError``."""
+    ``UserError``. ``plots=False`` leaves out the plots (``vigor plot`` draws them later)."""
     with run.lock(), stop_at_safe_points():
-        return _train(method, run, resume, progress, memory_limit)
+        return _train(method, run, resume, progress, memory_limit, plots)
 
 
 def _train(
@@ -216,6 +223,7 @@ def _train(
     resume: bool,
     progress: ProgressCallback | None,
     memory_limit: int | None,
+    plots: bool,
 ) -> dict[str, Any]:
     config = method.config
     method.setup()
@@ -237,7 +245,6 @@ def _train(
                 "iteration": iteration,
                 "elapsed_s": clock(),
                 "torch_rng": torch.get_rng_state(),
-                **({"policies": policies.state_dict()} if (policies := method.policies()) else {}),
                 "made_from": provenance(config),
             }
         )
@@ -280,7 +287,8 @@ def _train(
     summary = build_summary(config, method.task, method.data, splits, run_length, clock())
     summary.update(method.summary_extras())
     run.write_summary(summary)
-    write_plots(run, config, method.task, method.data, splits)
+    if plots:
+        write_plots(run, config, method.task, method.data, splits)
     return summary
 
 
@@ -302,15 +310,54 @@ def interrupted(run: RunDirectory, where: str) -> RunInterrupted:
     )
 
 
+#: What the driver adds to a method's :meth:`~Method.state_dict` in a checkpoint (a method never reads them).
+DRIVER_ENTRIES = ("iteration", "elapsed_s", "torch_rng", "made_from")
+
+
+def state_mismatch(expected: Any, found: Any, path: str = "") -> str | None:
+    """How a checkpoint's method ``found`` state does not fit the fresh ``expected`` one, or None.
+
+    Dictionaries must hold every key of the expected one (the top level: exactly those keys; below it a
+    container that starts empty, such as a torch optimiser's ``state``, may gain keys), tensors must keep
+    their shape and dtype. Lists and scalars are the method's to check."""
+    if isinstance(expected, dict):
+        if not isinstance(found, dict):
+            return f"{path or 'the state'} is a {type(found).__name__}, not a mapping"
+        missing = [key for key in expected if key not in found]
+        if missing:
+            return f"holds no {'.'.join(filter(None, (path, str(missing[0]))))!r}"
+        if not path and (extra := [key for key in found if key not in expected]):
+            return f"holds {str(extra[0])!r}, which this run's method does not have"
+        for key, value in expected.items():
+            if problem := state_mismatch(value, found[key], f"{path}.{key}" if path else str(key)):
+                return problem
+        return None
+    if isinstance(expected, torch.Tensor):
+        if not isinstance(found, torch.Tensor):
+            return f"{path} is a {type(found).__name__}, not a tensor"
+        if found.shape != expected.shape or found.dtype != expected.dtype:
+            return (
+                f"{path} is {found.dtype} {list(found.shape)}, this run's is {expected.dtype} "
+                f"{list(expected.shape)}"
+            )
+    return None
+
+
 def restore(method: Method, run: RunDirectory, checkpoint: dict[str, Any]) -> int:
     """Load a checked checkpoint into ``method`` (after its :meth:`~Method.setup`) and torch's global
-    generator; returns the number of completed iterations. A state that does not fit is one line."""
-    try:
-        method.load_state_dict(checkpoint)
-        torch.set_rng_state(checkpoint["torch_rng"])
-        return int(checkpoint["iteration"])
-    except (KeyError, RuntimeError, ValueError, TypeError, IndexError, AttributeError) as error:
-        raise run.damaged("checkpoints/state.pt", f"damaged state ({error.__class__.__name__})") from None
+    generator; returns the number of completed iterations. A state that does not fit the run's method is
+    one line (the module docstring); the method's own ``load_state_dict`` runs unguarded."""
+    state = {key: value for key, value in checkpoint.items() if key not in DRIVER_ENTRIES}
+    if problem := state_mismatch(method.state_dict(), state):
+        raise run.damaged(
+            "checkpoints/state.pt", f"does not fit this {method.name} run: {problem} (another vigor version?)"
+        )
+    generator = checkpoint.get("torch_rng")
+    if not isinstance(generator, torch.Tensor) or generator.shape != torch.get_rng_state().shape:
+        raise run.damaged("checkpoints/state.pt", "damaged state (torch_rng)")
+    method.load_state_dict(state)
+    torch.set_rng_state(generator)
+    return int(checkpoint["iteration"])
 
 
 def evaluate_checkpoint(method: Method, run: RunDirectory) -> dict[str, PolicyEvaluation]:

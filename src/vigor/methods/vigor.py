@@ -132,6 +132,7 @@ class Vigor(Method):
 
     def state_dict(self) -> dict:
         return {
+            "policies": self.state.policies.state_dict(),
             "discriminators": self.state.discriminators.state_dict(),
             "generator": self.state.generator.get_state(),
         }
