@@ -227,7 +227,7 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     # Figure 7 re-evaluates VIGOR's lowest done seed and names EM+D-REX, which this sweep lacks
     drawn = vigor_cli("reproduce", "figure7", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig"))
     assert drawn.returncode == 0, drawn.stderr
-    assert "planar-reacher/drex/default (no seed done)" in drawn.stderr
+    assert "planar-reacher/drex/default (not in the sweep)" in drawn.stderr
     with (tmp_path / "fig" / "figure7.csv").open() as handle:
         rows = [row for row in csv.DictReader(handle) if row["run"]]
     assert {row["run"] for row in rows} == {spec.runs[0].id}

@@ -1,7 +1,7 @@
 """Sweep specs and sweep directories (issue 24, item 4): a spec outside its schema is one line naming the file
 and the field; a spec of 10,000 runs lists and reports them without a config per run, one above the cap is
-refused before any run is made; `reproduce` refuses a missing `--sweep-dir`; a damaged run is `damaged` in
-`vigor sweep status`, never done, and `reproduce` refuses a damaged result.
+refused before any run is made; `reproduce` refuses a missing or empty `--sweep-dir`; a damaged run is
+`damaged` in `vigor sweep status`, never done, and `reproduce` refuses a damaged result.
 
 Each refusal: exit status 2, one `error:` line naming the spec (or file), no traceback. Timings belong in
 BENCHMARKS.md; the timeouts here only catch a hang.
@@ -232,10 +232,15 @@ def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
     assert str(out) in result.stderr
 
 
-def test_reproduce_from_a_folder_without_runs_is_one_line(tmp_path):
-    """An empty or unrelated --sweep-dir would draw an empty chart with exit status 0."""
-    (tmp_path / "unrelated.txt").write_text("x")
-    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(tmp_path), "--out", str(tmp_path / "f"))
+@pytest.mark.parametrize("content", ["empty", "unrelated"])
+def test_reproduce_from_a_folder_without_runs_is_one_line(tmp_path, content):
+    """An empty or unrelated --sweep-dir would draw an empty chart with exit status 0 (a missing one is
+    refused above)."""
+    sweep_dir = tmp_path / "sweep"
+    sweep_dir.mkdir()
+    if content == "unrelated":
+        (sweep_dir / "unrelated.txt").write_text("x")
+    result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(sweep_dir), "--out", str(tmp_path / "f"))
     assert_one_line_error(result.returncode, result.stderr, "holds none of the 70 runs of figure6")
     assert not (tmp_path / "f").exists()
 

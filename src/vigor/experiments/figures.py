@@ -1,19 +1,28 @@
 """``vigor reproduce FIGURE``: the paper's figures drawn from the runs of a sweep, with the numbers as CSV.
 
 * ``figure6`` / ``figure11``: test success per method (mean over seeds, the spread as the standard
-  deviation, every seed as a dot), one panel per task; the Box Pusher adds its train distance to target.
+  deviation, every seed as a dot), one panel per task, and the panels a task adds
+  (``TaskSpec.comparison_panels``: the Box Pusher's train distance to target).
 * ``figure7``: end-effector traces on test contexts of VIGOR's and EM+D-REX's components (means bordered,
-  samples thin) from the lowest seed of each that is done, per reacher of the ``figure6`` sweep;
-* ``figure9`` / ``figure10``: the Box Pusher's final box poses against the targets, and planned against
-  executed rod paths, of VIGOR's lowest done seed of the ``figure11`` sweep (the task's own figures);
+  samples thin) from the lowest done seed of each, per task and variant of the sweep that has a run of
+  either, on the tasks whose traces it draws (``TaskSpec.trace_figure``: the reachers);
+* ``figure9`` / ``figure10``: the figures a task draws itself (``TaskSpec.paper_figures``: the Box
+  Pusher's final box poses against the targets, and planned against executed rod paths) of VIGOR's
+  lowest done seed (of the default variant where it has one);
 * ``ablations-<task>-<method>`` (Figures 12-15): one bar per variant, split into the ranked components
   (rank 1, the best component, darkest; the mean over seeds of each rank), the best component marked by
   a black line; VIGOR's own setting blue, EM+D-REX's orange, the ablations grey, as in the paper.
 
+Every figure groups the runs by their coordinates (:data:`GROUPED_BY`: one bar, or one row of traces, per
+task, method and variant) and averages over seeds only: a sweep's variants are never pooled. The labels
+and colours of the methods are their declarations (:data:`vigor.names.METHOD_FACTS`).
+
 Figures 6, 11 and 12-15 read only ``summary.json`` files; figures 7, 9 and 10 re-evaluate the final
 checkpoint of the run they draw (``vigor.runner.evaluate_run``, the evaluation of its last iteration).
 A run that is not done is named on the figure, in the CSV
-(``missing`` rows) and in the returned list, never silently dropped.
+(``missing`` rows) and in the returned list, never silently dropped. A figure whose runs differ from the
+paper's settings (:func:`settings_note`) says so in a footnote, in the CSV (a ``settings_note`` row) and
+in the returned :attr:`Figure.note`.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ import shutil
 import statistics
 import tempfile
 import textwrap
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,31 +41,41 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import to_rgb
 
+from vigor import names
 from vigor.errors import UserError
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec, shipped_specs
 from vigor.experiments.sweep import recorded_spec, summaries
 from vigor.runner import evaluate_run
 from vigor.runs import RunDirectory
-from vigor.tasks import get_task, task_spec
+from vigor.settings import resolve_config
+from vigor.tasks import PaperFigure, task_spec
 
 #: The shipped spec whose runs a figure draws, where it is not the figure's own name.
 FIGURE_SPECS = {"figure7": "figure6", "figure9": "figure11", "figure10": "figure11"}
 
-#: Method labels as the paper writes them.
-LABELS = {"vigor": "VIGOR", "drex": "EM+D-REX", "bc-t": "BC(T)", "bcgmm-t": "BC-GMM(T)", "bc-s": "BC(S)",
-          "bcgmm-s": "BC-GMM(S)", "gail": "GAIL"}  # fmt: skip
-#: Bar colours of the paper's ablation figures: VIGOR blue, EM+D-REX orange, ablations grey.
-METHOD_COLOURS = {"vigor": "#1f77b4", "drex": "#ff7f0e"}
-ABLATION_GREY = "#8c8c8c"
+#: The coordinates a figure groups the runs by: one bar (or row of traces) per group, the mean over its
+#: seeds, never over its variants.
+GROUPED_BY = ("task", "method", "variant")
+#: The methods Figure 7 compares (one row of traces each, in this order).
+TRACE_METHODS = ("vigor", "drex")
+#: The method whose runs the figures a task draws itself show (Figures 9 and 10).
+TASK_FIGURE_METHOD = "vigor"
+#: The settings of the data section a figure compares with the paper's, besides the method's training
+#: length (``MethodFacts.training``).
+COMPARED_DATA = ("data.num_train_contexts", "data.num_test_contexts", "data.demos_per_context")
+#: How many groups of runs off the paper's settings a footnote names before "and N more".
+NOTE_ENTRIES = 3
 
 
 @dataclass
 class Figure:
-    """What ``vigor reproduce`` wrote: the PNG, the CSV and the runs it misses."""
+    """What ``vigor reproduce`` wrote: the PNG, the CSV, the runs it misses and its footnote on the runs
+    that differ from the paper's settings (empty when none does)."""
 
     png: Path
     csv: Path
     missing: list[str]
+    note: str = ""
 
 
 def figure_names() -> list[str]:
@@ -92,8 +111,9 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
     figure = Figure(folder / f"{name}.png", folder / f"{name}.csv", missing)
     if name in FIGURE_SPECS:
         figure.missing = []
-        (draw_traces_figure if name == "figure7" else draw_box_figure)(spec, done, figure, name)
+        (draw_traces_figure if name == "figure7" else draw_task_figure)(spec, done, figure, name)
     else:
+        figure.note = settings_note(spec, (run for run in spec.runs if run.id in done))
         drawer(spec, done, figure)
     return figure
 
@@ -115,43 +135,51 @@ def _drawer(name: str) -> Callable[[SweepSpec, dict, Figure], None] | None:
     return None
 
 
-def _grouped(spec: SweepSpec, key: Callable[[SweepRun], tuple]) -> dict[tuple, list[SweepRun]]:
-    groups: dict[tuple, list[SweepRun]] = {}
+def _grouped(spec: SweepSpec) -> dict[tuple[str, ...], list[SweepRun]]:
+    """The runs of ``spec`` by their coordinates :data:`GROUPED_BY` (``(task, method, variant)``), in the
+    spec's order; a group's runs differ in their seed alone."""
+    groups: dict[tuple[str, ...], list[SweepRun]] = {}
     for run in spec.runs:
-        groups.setdefault(key(run), []).append(run)
+        groups.setdefault(tuple(getattr(run, name) for name in GROUPED_BY), []).append(run)
     return groups
 
 
 def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplotlib Figure
-    """Title, the missing runs at the bottom (grouped: ``task/method/variant: seeds 0 1``), save, close."""
+    """Title, the missing runs at the bottom (grouped: ``task/method/variant: seeds 0 1``) and under them
+    the note on the runs off the paper's settings, save, close."""
     fig.suptitle(title, fontsize=10)
-    seeds: dict[str, list[str]] = {}
-    for run_id in figure.missing:
-        group, seed = run_id.rsplit("/", 1)
-        if seed.startswith("seed"):
-            seeds.setdefault(f"{group}: seeds", []).append(seed.removeprefix("seed"))
-        else:
-            seeds[run_id] = []
-    note = "; ".join(" ".join([group, *found]) for group, found in seeds.items())
-    bottom = 0.0
-    if note:
+    notes = [("missing runs: ", _missing_note(figure.missing), "#b00000"), ("", figure.note, "#404040")]
+    height = 0.01
+    for prefix, note, colour in reversed([note for note in notes if note[1]]):
         lines = textwrap.wrap(note, 150, break_on_hyphens=False)  # run ids have hyphens
-        fig.text(0.01, 0.01, "missing runs: " + "\n".join(lines), fontsize=6, color="#b00000", va="bottom")
-        bottom = 0.03 + 0.025 * len(lines)
+        fig.text(0.01, height, prefix + "\n".join(lines), fontsize=6, color=colour, va="bottom")
+        height += 0.005 + 0.025 * len(lines)
+    bottom = height + 0.015 if height > 0.01 else 0.0
     fig.tight_layout(rect=(0, bottom, 1, 0.95))
     with _writing(figure.png):
         fig.savefig(figure.png, dpi=130)
     plt.close(fig)
 
 
+def _missing_note(missing: list[str]) -> str:
+    """The missing runs grouped: ``task/method/variant: seeds 0 1; ...`` (another entry as it is)."""
+    seeds: dict[str, list[str]] = {}
+    for run_id in missing:
+        group, seed = run_id.rsplit("/", 1)
+        if seed.startswith("seed"):
+            seeds.setdefault(f"{group}: seeds", []).append(seed.removeprefix("seed"))
+        else:
+            seeds[run_id] = []
+    return "; ".join(" ".join([group, *found]) for group, found in seeds.items())
+
+
 def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> None:
     """Figures 6 and 11: test success per method and variant (one bar each: a sweep's variants are never
     pooled), mean and spread over seeds, one panel per task."""
-    groups = _grouped(spec, lambda run: (run.task, run.method, run.variant))
+    groups = _grouped(spec)
     tasks = list(dict.fromkeys(task for task, _, _ in groups))
     panels = [(task, "success_rate", "test") for task in tasks]
-    if "box-pusher" in tasks:
-        panels.append(("box-pusher", get_task("box-pusher").headline_metrics[0], "train"))
+    panels += [(task, *panel) for task in tasks for panel in task_spec(task).comparison_panels]
     fig, axes = plt.subplots(1, len(panels), figsize=(max(7.0, 5.2 * len(panels)), 4.8), squeeze=False)
     rows = []
     for ax, (task, metric, split) in zip(axes[0], panels, strict=True):
@@ -181,8 +209,9 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
 
 
 def _label(method: str, variant: str) -> str:
-    """A bar's label: the method as the paper writes it, and the variant unless it is the default."""
-    name = LABELS.get(method, method)
+    """A bar's label: the method's declared label (as the paper writes it), and the variant unless it is
+    the default."""
+    name = names.method_facts(method).label
     return name if variant == "default" else f"{name} ({variant})"
 
 
@@ -200,7 +229,7 @@ def _method_bar(
     absent = [run.id for run in runs if run.id not in done]
     mean = statistics.mean(values) if values else float("nan")
     spread = statistics.stdev(values) if len(values) > 1 else 0.0
-    colour = METHOD_COLOURS.get(method, ABLATION_GREY)
+    colour = names.method_facts(method).colour
     hatch = "//" if hatched else None
     ax.bar(x, mean if values else 0.0, yerr=spread, color=colour, alpha=0.85, capsize=3, hatch=hatch)
     ax.scatter(np.full(len(values), x), values, s=10, color="black", zorder=3)
@@ -227,7 +256,7 @@ def _modes(done: dict[str, dict], runs: list[SweepRun], split: str, metric: str)
 
 def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> None:
     """Figures 12-15: per variant, the ranked components' test success (mean over seeds of each rank)."""
-    groups = _grouped(spec, lambda run: (run.task, run.method, run.variant))
+    groups = _grouped(spec)
     fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(groups) + 2), 4.4))
     rows = []
     labels = []
@@ -235,8 +264,8 @@ def draw_ablations(spec: SweepSpec, done: dict[str, dict], figure: Figure) -> No
     for x, ((task, method, variant), runs) in enumerate(groups.items()):
         ranked = [sorted(map(_number, done[run.id]["test"]["success_rate_per_component"]), reverse=True)
                   for run in runs if run.id in done]  # fmt: skip
-        labels.append(f"{LABELS.get(method, method)} {variant}" if several_methods else variant)
-        colour = METHOD_COLOURS.get(method, ABLATION_GREY) if variant == "default" else ABLATION_GREY
+        labels.append(f"{names.method_facts(method).label} {variant}" if several_methods else variant)
+        colour = names.method_facts(method).colour if variant == "default" else names.GREY
         absent = len(runs) - len(ranked)
         if ranked:
             depth = min(len(r) for r in ranked)
@@ -279,10 +308,15 @@ def _lighter(colour: str, amount: float) -> tuple[float, float, float]:
     return tuple(rgb + (1.0 - rgb) * amount)
 
 
-def _lowest_done_seed(spec: SweepSpec, done: dict, task: str, method: str) -> SweepRun | None:
-    runs = sorted((r for r in spec.runs if (r.task, r.method, r.variant) == (task, method, "default")),
-                  key=lambda r: r.seed)  # fmt: skip
-    return next((r for r in runs if r.id in done), None)
+def _lowest_done_seed(
+    spec: SweepSpec, done: dict, task: str, method: str, variant: str | None = None
+) -> SweepRun | None:
+    """The done run of ``task``/``method``/``variant`` with the lowest seed (None: none is done); without
+    a variant, of the default variant where one of it is done, else of the first such variant of the spec."""
+    runs = [run for run in spec.runs if (run.task, run.method) == (task, method) and run.id in done]
+    runs = [run for run in runs if variant in (None, run.variant)]
+    order = {name: number for number, name in enumerate(dict.fromkeys(run.variant for run in runs))}
+    return min(runs, key=lambda run: (run.variant != "default", order[run.variant], run.seed), default=None)
 
 
 def _component_rows(run: SweepRun, evaluation, count: int) -> list[dict]:  # noqa: ANN001
@@ -292,65 +326,164 @@ def _component_rows(run: SweepRun, evaluation, count: int) -> list[dict]:  # noq
             for c in range(count) for k in range(metrics["success_rate"].shape[1])]  # fmt: skip
 
 
+def _trace_runs(spec: SweepSpec, done: dict, name: str) -> tuple[list[SweepRun], list[str]]:
+    """Figure 7's runs and what it lacks: per ``(task, variant)`` of the sweep that has a run of one of
+    :data:`TRACE_METHODS` on a task whose traces it draws (``TaskSpec.trace_figure``), the lowest done
+    seed of each of those methods, else ``task/method/variant (no seed done)`` (or ``(not in the
+    sweep)``). ``UserError`` when there is no such ``(task, variant)``, or no run of one is done."""
+    methods = " or ".join(names.method_facts(method).label for method in TRACE_METHODS)
+    candidates = dict.fromkeys((r.task, r.variant) for r in spec.runs if r.method in TRACE_METHODS)
+    pairs = [(task, variant) for task, variant in candidates if task_spec(task).trace_figure]
+    if not pairs:
+        own = sorted({task for task, _ in candidates})
+        reason = f" ({', '.join(own)}: drawn in the task's own figures)" if own else ""
+        raise UserError(f"{name}: {spec.name} has no {methods} run on a task whose traces it draws{reason}")
+    present = {(run.task, run.method, run.variant) for run in spec.runs}
+    runs, missing = [], []
+    for task, variant in pairs:
+        for method in TRACE_METHODS:
+            run = _lowest_done_seed(spec, done, task, method, variant)
+            if run is not None:
+                runs.append(run)
+            else:
+                why = "no seed done" if (task, method, variant) in present else "not in the sweep"
+                missing.append(f"{task}/{method}/{variant} ({why})")
+    if not runs:
+        raise UserError(f"{name}: no {methods} run of {spec.name} is done yet")
+    return runs, missing
+
+
 def draw_traces_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> None:
-    """Figure 7: per reacher, a row of test contexts for VIGOR and one for EM+D-REX."""
-    tasks = [t for t in dict.fromkeys(r.task for r in spec.runs) if t != "box-pusher"]
-    picks = [(task, method, _lowest_done_seed(spec, done, task, method)) for task in tasks
-             for method in ("vigor", "drex")]  # fmt: skip
-    figure.missing = [f"{task}/{method}/default (no seed done)" for task, method, run in picks if run is None]
-    picks = [(task, method, run) for task, method, run in picks if run is not None]
-    if not picks:
-        raise UserError(f"{name}: no VIGOR or EM+D-REX run of {spec.name} is done yet")
+    """Figure 7: per task and variant (:func:`_trace_runs`), a row of test contexts for VIGOR and one
+    for EM+D-REX."""
+    runs, figure.missing = _trace_runs(spec, done, name)
+    figure.note = settings_note(spec, runs)
     columns, rows = 3, []
-    fig = plt.figure(figsize=(3.3 * columns, 3.3 * len(picks)))
-    for row, (task, method, run) in enumerate(picks):
+    fig = plt.figure(figsize=(3.3 * columns, 3.3 * len(runs)))
+    for row, run in enumerate(runs):
         config, task_object, data, splits = evaluate_run(RunDirectory(run.directory))
         count = min(columns, len(data.test_contexts))
-        spec_of_task = task_spec(task)
+        spec_of_task = task_spec(run.task)
         projection = spec_of_task.plot_projection
-        axes = [fig.add_subplot(len(picks), columns, row * columns + i + 1, projection=projection)
+        axes = [fig.add_subplot(len(runs), columns, row * columns + i + 1, projection=projection)
                 for i in range(count)]  # fmt: skip
         evaluation = splits["test"]
         success = evaluation.component_metrics["success_rate"]
-        titles = [f"{LABELS[method]}, {task}, seed {run.seed}\ntest context {i}: success "
+        label = _label(run.method, run.variant)
+        titles = [f"{label}, {run.task}, seed {run.seed}\ntest context {i}: success "
                   + " ".join(f"{s:.2f}" for s in success[i]) for i in range(count)]  # fmt: skip
         paths = list(evaluation.sample_paths[:count])
         spec_of_task.draw_policies(
             task_object, axes, paths, evaluation.mean_paths[:count], data.test_contexts[:count], titles
         )
-        rows += [{"method": method, **r} for r in _component_rows(run, evaluation, count)]
+        rows += [{"method": run.method, **r} for r in _component_rows(run, evaluation, count)]
     _finish(fig, figure, "end-effector traces: component means (bordered) and their samples")
     _write_csv(figure, rows)
 
 
-def draw_box_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> None:
-    """Figures 9 and 10: the Box Pusher's own figures of VIGOR's test policies (lowest done seed)."""
-    run = _lowest_done_seed(spec, done, "box-pusher", "vigor")
-    if run is None:
-        raise UserError(f"{name}: no box-pusher/vigor run of {spec.name} is done yet")
+def _task_figure_run(spec: SweepSpec, done: dict, name: str) -> tuple[SweepRun, PaperFigure]:
+    """The run a task's own figure ``name`` draws (:data:`TASK_FIGURE_METHOD`'s lowest done seed, of the
+    default variant where it has one) and the task's declaration of it (``TaskSpec.paper_figures``)."""
+    declared = [(task, paper) for task in dict.fromkeys(run.task for run in spec.runs)
+                for paper in task_spec(task).paper_figures if paper.name == name]  # fmt: skip
+    if not declared:
+        raise UserError(f"{name}: no task of {spec.name} draws it (a task's TaskSpec.paper_figures)")
+    for task, paper in declared:
+        run = _lowest_done_seed(spec, done, task, TASK_FIGURE_METHOD)
+        if run is not None:
+            return run, paper
+    wanted = ", ".join(f"{task}/{TASK_FIGURE_METHOD}" for task, _ in declared)
+    raise UserError(f"{name}: no {wanted} run of {spec.name} is done yet")
+
+
+def draw_task_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> None:
+    """Figures 9 and 10: a task's own figures of VIGOR's test policies (:func:`_task_figure_run`), the
+    files it declares kept as ``NAME<suffix>.png``. Its note on the settings is in the CSV alone (the
+    task draws the PNGs)."""
+    run, paper = _task_figure_run(spec, done, name)
     config, task, data, splits = evaluate_run(RunDirectory(run.directory))
+    figure.note = settings_note(spec, [run])
     with tempfile.TemporaryDirectory() as scratch:  # the task's figures, of which this figure keeps its own
         written = []
-        for draw in task_spec("box-pusher").figures:
+        for draw in task_spec(run.task).figures:
             written += draw(task, splits["test"], data.test_contexts, Path(scratch), name)
-        kept = (
-            {"_final_poses": ""}
-            if name == "figure9"
-            else {"_executed_stage": "", "_executed_panda": "-panda"}
-        )
-        for part, suffix in kept.items():
-            source = next(path for path in written if part in path.name)
+        for part, suffix in paper.files:
+            source = next((path for path in written if part in path.name), None)
+            if source is None:
+                raise UserError(f"{name}: {run.task}'s figures wrote no file named *{part}*")
             with _writing(figure.png.with_name(f"{name}{suffix}.png")):
                 shutil.move(source, figure.png.with_name(f"{name}{suffix}.png"))
     _write_csv(figure, _component_rows(run, splits["test"], len(data.test_contexts)))
 
 
+def settings_note(spec: SweepSpec, runs: Iterable[SweepRun]) -> str:
+    """The footnote of a figure whose ``runs`` differ from the paper's settings, empty when none does.
+
+    The settings compared are the method's training length (``MethodFacts.training``: ``iterations``,
+    ``bc.epochs``) and :data:`COMPARED_DATA`, of each run's ``config.yaml`` against the packaged config of
+    its task and method (:func:`vigor.settings.resolve_config` without overrides). One ``config.yaml`` per
+    ``task/method/variant`` is read: a done run holds its group's config, the seed aside. A setting that
+    the sweep's variants of a method set differently is what they vary (an ablation of the number of train
+    contexts), shown by their labels, not a difference. Example: ``runs differ from the paper's settings:
+    planar-reacher/vigor iterations 100 (paper 301); and 2 more``.
+    """
+    varied, papers, entries = _varied_settings(spec), {}, []
+    for run in {(run.task, run.method, run.variant): run for run in runs}.values():
+        values = RunDirectory(run.directory).read_config_values()
+        if (run.task, run.method) not in papers:
+            papers[(run.task, run.method)] = resolve_config(run.task, run.method).to_dict()
+        paper = papers[(run.task, run.method)]
+        keys = [names.method_facts(run.method).training, *COMPARED_DATA]
+        keys = [key for key in keys if key not in varied[(run.task, run.method)]]
+        differ = [f"{key} {_setting(values, key)} (paper {_setting(paper, key)})"
+                  for key in keys if _setting(values, key) != _setting(paper, key)]  # fmt: skip
+        if differ:
+            where = f"{run.task}/{run.method}" + ("" if run.variant == "default" else f"/{run.variant}")
+            entries.append(f"{where} {', '.join(differ)}")
+    if not entries:
+        return ""
+    more = len(entries) - NOTE_ENTRIES
+    return (
+        "runs differ from the paper's settings: "
+        + "; ".join(entries[:NOTE_ENTRIES])
+        + (f"; and {more} more" if more > 0 else "")
+    )
+
+
+def _varied_settings(spec: SweepSpec) -> dict[tuple[str, str], set[str]]:
+    """Per ``(task, method)`` of the sweep, the keys that its variants' overrides set to different values
+    (or that some of its variants set and others not)."""
+    overrides: dict[tuple[str, str], list[dict[str, str]]] = {}
+    for run in spec.runs:
+        pairs = (override.partition("=") for override in run.overrides)
+        overrides.setdefault((run.task, run.method), []).append(
+            {key.strip(): value.strip() for key, _, value in pairs}
+        )
+    varied = {}
+    for group, variants in overrides.items():
+        keys = {key for settings in variants for key in settings}
+        varied[group] = {key for key in keys if len({settings.get(key) for settings in variants}) > 1}
+    return varied
+
+
+def _setting(values: dict, key: str) -> object:
+    """The value of a dotted ``key`` (``data.num_train_contexts``) in a config's values (None: absent)."""
+    for part in key.split("."):
+        values = values.get(part) if isinstance(values, dict) else None
+    return values
+
+
 def _write_csv(figure: Figure, rows: list[dict]) -> None:
+    """The figure's numbers: its ``rows``, then a ``missing_run`` row per missing run and, for runs off
+    the paper's settings, a ``settings_note`` row with the figure's footnote."""
     columns = list(dict.fromkeys(key for row in rows for key in row))
+    notes = ["settings_note"] if figure.note else []
     with _writing(figure.csv), figure.csv.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=[*columns, "missing_run"], restval="")
+        writer = csv.DictWriter(handle, fieldnames=[*columns, "missing_run", *notes], restval="")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: f"{v:.4f}" if isinstance(v, float) else v for k, v in row.items()})
         for run_id in figure.missing:
             writer.writerow({"missing_run": run_id})
+        if figure.note:
+            writer.writerow({"settings_note": figure.note})

@@ -18,7 +18,7 @@ from importlib.metadata import EntryPoint, entry_points
 
 from vigor import names
 from vigor.errors import UserError
-from vigor.tasks.base import ExpertDemonstrations, Task, TaskSpec
+from vigor.tasks.base import ExpertDemonstrations, PaperFigure, Task, TaskSpec
 
 
 def _import_builtin(name: str) -> TaskSpec:
@@ -140,6 +140,7 @@ __all__ = [
     "BUILTIN_SPECS",
     "TASKS",
     "ExpertDemonstrations",
+    "PaperFigure",
     "Task",
     "TaskSpec",
     "get_task",

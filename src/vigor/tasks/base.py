@@ -169,6 +169,21 @@ Figure = Callable[[Any, Any, np.ndarray, Path, str], list[Path]]
 
 
 @dataclass(frozen=True)
+class PaperFigure:
+    """A figure of the paper that a task's own ``figures`` draw (the Box Pusher's Figures 9 and 10):
+    ``vigor reproduce NAME`` runs them on VIGOR's lowest done seed and keeps the files named here.
+
+    Attributes:
+        name: the figure's name on the command line (``figure9``).
+        files: ``(part, suffix)`` pairs: the file whose name holds ``part`` (``_final_poses``) becomes
+            ``NAME<suffix>.png`` (``figure9.png``).
+    """
+
+    name: str
+    files: tuple[tuple[str, str], ...]
+
+
+@dataclass(frozen=True)
 class BuiltinData:
     """How ``--demos builtin`` is made: generated from the expert with a fixed seed, or a shipped file.
 
@@ -236,6 +251,11 @@ class TaskSpec:
         configs: folder of the packaged ``<method>.yaml`` files (the paper's settings per method) and of
             ``data.yaml``, the task's data layout (its ``data`` section, the paper's Table 1 values), which
             every method of the task uses (:func:`vigor.settings.packaged_layers`).
+        comparison_panels: ``(metric, split)`` of the panels that Figures 6 and 11 add for the task beside
+            its test success rate (the Box Pusher: ``("distance_to_target", "train")``).
+        trace_figure: whether Figure 7 draws the task's traces of VIGOR and EM+D-REX (the paper's draws
+            the reachers; the Box Pusher's policies are its own Figures 9 and 10, ``paper_figures``).
+        paper_figures: the paper's figures that ``figures`` draw (:class:`PaperFigure`).
     """
 
     name: str
@@ -247,3 +267,6 @@ class TaskSpec:
     figures: tuple[Figure, ...] = field(default_factory=tuple)
     importer: OriginalImporter | None = None
     configs: Path | None = None
+    comparison_panels: tuple[tuple[str, str], ...] = ()
+    trace_figure: bool = True
+    paper_figures: tuple[PaperFigure, ...] = ()

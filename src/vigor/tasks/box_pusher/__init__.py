@@ -7,7 +7,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from vigor.tasks.base import BuiltinData, TaskSpec
+from vigor.tasks.base import BuiltinData, PaperFigure, TaskSpec
 from vigor.tasks.box_pusher.expert import box_pusher_expert, expert_contexts_and_demos
 from vigor.tasks.box_pusher.figures import draw_box_pusher_policies, final_pose_figures
 from vigor.tasks.box_pusher.task import BoxPusher, box_pusher_promp, corner_distance, packaged_dataset_path
@@ -34,6 +34,13 @@ SPEC = TaskSpec(
     draw_policies=draw_box_pusher_policies,
     figures=(final_pose_figures,),
     configs=Path(str(resources.files(__name__) / "configs")),
+    # Figure 11 adds the train distance to target (the task's headline metric) beside the test success
+    comparison_panels=((BoxPusher.headline_metrics[0], "train"),),
+    trace_figure=False,  # its policies are Figures 9 (final box poses) and 10 (planned and executed paths)
+    paper_figures=(
+        PaperFigure("figure9", (("_final_poses", ""),)),
+        PaperFigure("figure10", (("_executed_stage", ""), ("_executed_panda", "-panda"))),
+    ),
 )
 
 __all__ = ["SPEC", "BoxPusher", "box_pusher_promp", "corner_distance", "packaged_dataset_path"]
