@@ -46,9 +46,8 @@ from vigor.demos.split import ExperimentData
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
 from vigor.methods.driver import Method, RunClock, interrupted, provenance
-from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
+from vigor.methods.policy_search import improve_components, initial_policies, policy_update_bytes
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import update_components
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything, stop_requested
 from vigor.settings import DrexConfig
@@ -221,21 +220,19 @@ def drex_iteration(
         The updated mixtures and the iteration's metrics.
     """
     C, K, D = policies.means.shape
-    S = config.policy.samples_per_component
-    samples, descriptors = component_rollouts(policies, S, generator, task, contexts, timer)  # [C,K,S,D]
-    with timer("reward"):
-        returns = reward.reward(descriptors).reshape(C, K * S)
-    with timer("log_density"):
-        log_q = policies.log_prob(samples.reshape(C, K * S, D))  # the context's whole mixture
-    rewards = (config.drex.reward_alpha * returns - log_q).reshape(C * K, S)
-    policies, policy_metrics = update_components(policies, samples, rewards, config.policy.kl_bound, timer)
-    return policies, {
-        "reward/mean": float(rewards.mean()),
-        "reward/std": float(rewards.std(dim=1).mean()),
-        "reward/return_mean": float(returns.mean()),
-        "reward/neg_log_q_mean": float(-log_q.mean()),
-        **policy_metrics,
-    }
+
+    def ranking_reward(samples: torch.Tensor, descriptors: torch.Tensor):
+        with timer("reward"):
+            returns = reward.reward(descriptors).reshape(C, -1)
+        with timer("log_density"):
+            log_q = policies.log_prob(samples.reshape(C, -1, D))  # the context's whole mixture
+        rewards = (config.drex.reward_alpha * returns - log_q).reshape(C * K, -1)
+        return rewards, {
+            "reward/return_mean": float(returns.mean()),
+            "reward/neg_log_q_mean": float(-log_q.mean()),
+        }
+
+    return improve_components(policies, ranking_reward, generator, task, contexts, config, timer)
 
 
 def _reward_learning_columns(info: dict) -> dict[str, float]:

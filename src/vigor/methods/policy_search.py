@@ -1,5 +1,6 @@
-"""What the policy-search methods (VIGOR, EM+D-REX) share: the initial mixtures and the sampled rollouts of
-every component that each method scores with its own reward before the MORE step.
+"""What the policy-search methods (VIGOR, EM+D-REX) share: the initial mixtures, and the step that samples
+every component, scores the samples with the method's own reward and moves every component by a
+KL-bounded MORE step (:func:`improve_components`).
 
 Shapes: ``C`` contexts (train first, then test), ``K`` components, ``S`` samples per component, ``D`` ProMP
 parameters, ``T`` steps, ``F`` descriptor features.
@@ -7,10 +8,13 @@ parameters, ``T`` steps, ``F`` descriptor features.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from vigor.config import Config
 from vigor.policy.gmm import GaussianMixtures
+from vigor.policy.more import update_components
 from vigor.runtime import PhaseTimer
 from vigor.tasks.base import Task
 
@@ -50,6 +54,42 @@ def component_rollouts(
         repeated = contexts.float().repeat_interleave(K * samples.shape[2], dim=0)
         descriptors = task.rollout(samples.reshape(-1, D).float(), repeated)
     return samples, descriptors
+
+
+#: ``score(samples [C, K, S, D], descriptors [C * K * S, T, F]) -> (rewards [C * K, S], metrics)``: a
+#: method's reward of fresh component samples, with the metrics it reports besides their mean and spread.
+ComponentScore = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, dict[str, float]]]
+
+
+def improve_components(
+    policies: GaussianMixtures,
+    score: ComponentScore,
+    generator: torch.Generator,
+    task: Task,
+    contexts: torch.Tensor,
+    config: Config,
+    timer: PhaseTimer,
+) -> tuple[GaussianMixtures, dict[str, float]]:
+    """One policy-search step of every component of every context: ``S`` fresh samples per component
+    rolled out, scored by ``score``, then the KL-bounded VIPS/MORE update (``policy.kl_bound``).
+
+    Args:
+        contexts: ``[C, c]`` in the order of ``policies``.
+
+    Returns:
+        The updated mixtures and the step's metrics: ``reward/mean``, ``reward/std`` (the mean over
+        components of the rewards' spread), the score's own, then the update's (``policy/...``).
+    """
+    S = config.policy.samples_per_component
+    samples, descriptors = component_rollouts(policies, S, generator, task, contexts, timer)  # [C,K,S,D]
+    rewards, score_metrics = score(samples, descriptors)
+    updated, policy_metrics = update_components(policies, samples, rewards, config.policy.kl_bound, timer)
+    return updated, {
+        "reward/mean": float(rewards.mean()),
+        "reward/std": float(rewards.std(dim=1).mean()),
+        **score_metrics,
+        **policy_metrics,
+    }
 
 
 def policy_update_bytes(config: Config, task: Task, num_contexts: int) -> int:

@@ -2,7 +2,9 @@
 
 Read :func:`vigor_iteration` next to the paper's Algorithm 1: it is the loop body (lines 4-18). The math
 lives in small named pieces beside it: the mixtures in :mod:`vigor.policy.gmm`, the surrogate fit and the
-KL-bounded MORE step in :mod:`vigor.policy.more`, the discriminator ensemble in :mod:`vigor.discriminator`.
+KL-bounded MORE step in :mod:`vigor.policy.more` (the step of every component, shared with EM+D-REX, in
+:func:`vigor.methods.policy_search.improve_components`), the discriminator ensemble in
+:mod:`vigor.discriminator`.
 :class:`Vigor` is the method around it: the initial policies and discriminators,
 and the checkpointed state; the loop, evaluations and run-directory rows are the shared driver's
 (:func:`vigor.methods.driver.train`).
@@ -22,9 +24,8 @@ from vigor.config import Config
 from vigor.demos.split import expert_descriptors
 from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.methods.driver import Method
-from vigor.methods.policy_search import component_rollouts, initial_policies, policy_update_bytes
+from vigor.methods.policy_search import improve_components, initial_policies, policy_update_bytes
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import update_components
 from vigor.runtime import PhaseTimer, seed_everything
 from vigor.tasks.base import Task
 
@@ -75,21 +76,14 @@ def vigor_iteration(
     # Lines 14-18: per context and component, maximise E_q[phi(O(w))] - KL(q || q_old) with KL <= eps.
     # phi estimates log p*(O) - log q_old(O), so it is the whole reward: with the unit KL penalty of the
     # VIPS step, the -log q and responsibility terms cancel (docs/decisions.md).
-    S = config.policy.samples_per_component
-    samples, descriptors = component_rollouts(policies, S, generator, task, contexts, timer)  # [C,K,S,D]
-    with timer("reward"):
-        rewards = state.discriminators.reward(descriptors).reshape(C * K, S)
-    state.policies, policy_metrics = update_components(
-        policies, samples, rewards, config.policy.kl_bound, timer
+    def discriminator_reward(samples: torch.Tensor, descriptors: torch.Tensor):
+        with timer("reward"):
+            return state.discriminators.reward(descriptors).reshape(C * K, -1), {}
+
+    state.policies, policy_metrics = improve_components(
+        policies, discriminator_reward, generator, task, contexts, config, timer
     )
-    metrics.update(
-        {
-            "reward/mean": float(rewards.mean()),
-            "reward/std": float(rewards.std(dim=1).mean()),
-            **policy_metrics,
-        }
-    )
-    return metrics
+    return {**metrics, **policy_metrics}
 
 
 class Vigor(Method):
