@@ -76,9 +76,8 @@ class TrajectoryBCConfig(Section):
     batch_size: Annotated[int, Range(1, 1_000_000)] = 4  #: at most the number of demonstrations
     entropy_weight: Annotated[float, Range(0.0, 1e6)] = 1e-3
     epochs: Annotated[int, Range(1, 100_000_000)] = 30000  #: passes over the demonstrations (upper bound)
-    patience: Annotated[int, Range(0, 100_000_000)] = (
-        0  #: epochs without a better loss before stopping (0: never)
-    )
+    #: epochs without a better loss before stopping (0: never)
+    patience: Annotated[int, Range(0, 100_000_000)] = 0
 
 
 @dataclass

@@ -40,7 +40,6 @@ import scipy.stats
 import torch
 import torch.nn.functional as F
 
-from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.members import EarlyStopping, MemberEnsemble, gather_members
 from vigor.errors import UserError
 from vigor.optim import Adam
@@ -138,16 +137,6 @@ class RankingRewardEnsemble(MemberEnsemble):
     """
 
     _checkpoint_name = "reward"
-
-    def __init__(
-        self,
-        config: DiscriminatorConfig,
-        num_features: int,
-        num_steps: int,
-        seed: int,
-        device: torch.device | str | None = None,
-    ) -> None:
-        super().__init__(config, num_features, num_steps, seed, device)
 
     # ------------------------------------------------------------------------------------------ training
     @flush_denormals()  # subnormal gradients late in training slow every step down (see vigor.runtime)

@@ -12,7 +12,7 @@ independently, but with all ``E`` members in one batched model (the shared machi
   original.
 * every epoch: a fresh shuffle of the training set per member, minibatches of ``batch_size``, Adam.
 * warm start: the networks and the Adam moments persist across calls; only early stopping resets.
-* early stopping per member (:class:`~vigor.discriminator.members.EarlyStopping`): the first
+* early stopping per member (:class:`~vigor.optim.EarlyStopping`): the first
   ``warmup + 1`` epochs never count, then ``patience``; a member that stops gets its best snapshot back,
   but only then: as in the original, a member that runs out of epochs keeps its last weights. A stopped
   member is frozen for the rest of the call, parameters and Adam state alike.
@@ -58,15 +58,8 @@ def interleave_order(num_first: int, num_second: int) -> torch.Tensor:
 
 
 class DiscriminatorEnsemble(MemberEnsemble):
-    """The ``E`` discriminators of VIGOR: network, optimiser and training, warm-started across calls.
-
-    Args:
-        config: architecture and training hyperparameters (``E = config.num_discriminators``).
-        num_features: ``F``, descriptor features per step.
-        num_steps: ``T``, steps per descriptor time series (checked on every call).
-        seed: seeds the initial weights, the shuffles and the dropout masks.
-        device: where the networks live; CUDA when available if ``None``.
-    """
+    """The ``E`` discriminators of VIGOR: network, optimiser and training, warm-started across calls (the
+    arguments are :class:`~vigor.discriminator.members.MemberEnsemble`'s)."""
 
     _checkpoint_name = "discriminator"
 

@@ -11,7 +11,7 @@ The baseline learns a reward once and then optimises fresh mixture policies on i
    ``Sigma * m * base_noise``; their descriptors are ranked by level (less noise ranks higher).
 3. **Reward learning** (:func:`learn_reward`): the D-REX ranking ensemble of
    :mod:`vigor.discriminator.ranking` (the VIGOR 1d-CNN with batch norm, pairwise Bradley-Terry loss).
-4. **Policy learning** (:func:`drex_iteration`): VIGOR's MORE step on every component of fresh 5-component
+4. **Policy learning** (:func:`ranking_score`): VIGOR's MORE step on every component of fresh 5-component
    mixtures for the train and test contexts, with the fixed reward ``reward_alpha * R(O(w)) - log q(w)``
    (``q`` the context's current mixture: the VIPS maximum-entropy objective; unlike VIGOR's density-ratio
    reward, R is not a log-density ratio, so the ``-log q`` term is needed).
@@ -46,7 +46,12 @@ from vigor.demos.split import ExperimentData
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
 from vigor.methods.driver import Method, RunClock, interrupted, provenance
-from vigor.methods.policy_search import improve_components, initial_policies, policy_update_bytes
+from vigor.methods.policy_search import (
+    ComponentScore,
+    improve_components,
+    initial_policies,
+    policy_update_bytes,
+)
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
 from vigor.runtime import PhaseTimer, seed_everything, stop_requested
@@ -202,37 +207,25 @@ def learn_reward(
 
 
 # ---------------------------------------------------------------------------------------- policies
-def drex_iteration(
-    policies: GaussianMixtures,
-    reward: RankingRewardEnsemble,
-    generator: torch.Generator,
-    task: Task,
-    contexts: torch.Tensor,
-    config: Config,
-    timer: PhaseTimer,
-) -> tuple[GaussianMixtures, dict[str, float]]:
-    """One MORE update of every component of every context on ``alpha * R(O(w)) - log q(w)``.
-
-    Args:
-        policies: ``C`` mixtures; contexts: ``[C, c]`` train and test contexts, in the order of ``policies``.
-
-    Returns:
-        The updated mixtures and the iteration's metrics.
-    """
+def ranking_score(
+    policies: GaussianMixtures, reward: RankingRewardEnsemble, alpha: float, timer: PhaseTimer
+) -> ComponentScore:
+    """The score of EM+D-REX's policy step (:func:`~vigor.methods.policy_search.improve_components`) of
+    ``policies`` (``C`` mixtures): ``alpha * R(O(w)) - log q(w)``, ``q`` the context's whole mixture."""
     C, K, D = policies.means.shape
 
-    def ranking_reward(samples: torch.Tensor, descriptors: torch.Tensor):
+    def score(samples: torch.Tensor, descriptors: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         with timer("reward"):
             returns = reward.reward(descriptors).reshape(C, -1)
         with timer("log_density"):
-            log_q = policies.log_prob(samples.reshape(C, -1, D))  # the context's whole mixture
-        rewards = (config.drex.reward_alpha * returns - log_q).reshape(C * K, -1)
+            log_q = policies.log_prob(samples.reshape(C, -1, D))
+        rewards = (alpha * returns - log_q).reshape(C * K, -1)
         return rewards, {
             "reward/return_mean": float(returns.mean()),
             "reward/neg_log_q_mean": float(-log_q.mean()),
         }
 
-    return improve_components(policies, ranking_reward, generator, task, contexts, config, timer)
+    return score
 
 
 def _reward_learning_columns(info: dict) -> dict[str, float]:
@@ -302,8 +295,9 @@ class Drex(Method):
         return policy_update_bytes(config, task, len(self.data.contexts)) + 4 * ranked
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
-        self._policies, metrics = drex_iteration(
-            self._policies, self.reward, self.generator, self.task, self.contexts, self.config, timer
+        score = ranking_score(self._policies, self.reward, self.config.drex.reward_alpha, timer)
+        self._policies, metrics = improve_components(
+            self._policies, score, self.generator, self.task, self.contexts, self.config, timer
         )
         if iteration == 0:  # the one-off reward learning belongs to the first row
             metrics.update(_reward_learning_columns(self.reward_learning))
