@@ -3,14 +3,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+import typing
 
 import pytest
+from typer.testing import CliRunner
 
 from vigor import names
+from vigor.cli import app
+from vigor.config import DataConfig, EvaluationConfig, Range
 from vigor.errors import UserError
 from vigor.runner import resolve_config
+from vigor.settings import METHOD_SECTIONS
 
 METHODS = ("vigor", "drex", "bc-t", "bcgmm-t")
 PAPER_TASKS = list(names.PAPER_TASKS)  # the paper's tables; a task added or registered has its own values
@@ -219,3 +225,40 @@ def test_every_section_checks_its_fields_when_built_and_when_set() -> None:
                 setattr(cls(), name, value)
 
     check()
+
+
+# ------------------------------------------------------------------ every field of every method, refused
+def _invalid_value(annotation) -> str:
+    """A ``--set`` value that the field's annotation refuses: outside its range, no choice, a wrong type."""
+    bounds = None
+    if typing.get_origin(annotation) is typing.Annotated:
+        annotation, *extras = typing.get_args(annotation)
+        bounds = next((extra for extra in extras if isinstance(extra, Range)), None)
+    if bounds is not None and bounds.low is not None:
+        low = bounds.low if bounds.low_open else bounds.low - 1
+        return str(int(low) if float(low).is_integer() else low)
+    if bounds is not None and bounds.high is not None:
+        return str(bounds.high * 10 + 1)
+    if typing.get_origin(annotation) is typing.Literal:
+        return "no-such-choice"
+    return "[1, 2]"  # a list, which no scalar or string field takes
+
+
+def _every_field():
+    for method, sections in METHOD_SECTIONS.items():
+        every = {"data": DataConfig, "evaluation": EvaluationConfig, **sections}
+        for section, cls in every.items():
+            hints = typing.get_type_hints(cls, include_extras=True)
+            for field in dataclasses.fields(cls):
+                yield method, f"{section}.{field.name}", _invalid_value(hints[field.name])
+
+
+@pytest.mark.parametrize(("method", "key", "value"), list(_every_field()))
+def test_an_invalid_setting_of_any_method_leaves_no_run_directory(tmp_path, method, key, value) -> None:
+    out = tmp_path / "run"
+    args = ["train", "planar-reacher", "--method", method, "--set", f"{key}={value}", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: "), result.output
+    assert key.split(".")[-1] in lines[0], result.output
+    assert not out.exists(), sorted(p.name for p in out.iterdir())
