@@ -19,8 +19,10 @@ import numpy as np
 import pytest
 import yaml
 from matplotlib.colors import to_hex
+from typer.testing import CliRunner
 
 from vigor import names
+from vigor.cli import app
 from vigor.errors import UserError
 from vigor.experiments import figures
 from vigor.experiments import sweep as sweeps
@@ -152,6 +154,10 @@ def test_runs_off_the_paper_settings_get_a_footnote(tmp_path, drawn):
     with figure.csv.open() as handle:
         notes = [row["settings_note"] for row in csv.DictReader(handle) if row["settings_note"]]
     assert notes == [figure.note]
+    result = CliRunner().invoke(
+        app, ["reproduce", "figure6", "--sweep-dir", str(spec.out), "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0 and f"note: {figure.note}" in result.output.replace("\n", " "), result.output
 
 
 @pytest.mark.parametrize(

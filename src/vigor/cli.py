@@ -425,7 +425,7 @@ def sweep(
 @user_errors
 def reproduce(
     figure: Annotated[
-        str, typer.Argument(help="figure6, figure11 or ablations-<planar|panda>-<vigor|drex>.")
+        str, typer.Argument(help="figure6, figure7, figure9-11 or ablations-<planar|panda>-<vigor|drex>.")
     ],
     sweep_dir: Annotated[
         Path | None, typer.Option(help="The sweep's output root (default: the spec's).")
@@ -446,6 +446,8 @@ def reproduce(
     console.print(f"figure: {drawn.png}\nnumbers: {drawn.csv}")
     if drawn.missing:
         console.print(f"note: {len(drawn.missing)} runs are not done: {', '.join(drawn.missing)}")
+    if drawn.note:
+        console.print(f"note: {drawn.note}", markup=False)
 
 
 def _sweep_status(spec: SweepSpec) -> None:
