@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 from types import SimpleNamespace
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import yaml
@@ -27,6 +28,7 @@ from vigor.errors import UserError
 from vigor.experiments import figures
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import SweepSpec, load_spec
+from vigor.plots import plot_learning_curves
 from vigor.runs import RunDirectory
 from vigor.tasks import get_task
 
@@ -182,3 +184,23 @@ def test_a_behaviour_cloning_run_is_compared_by_its_epochs(tmp_path):
     fake_done(spec)
     note = figures.reproduce("figure6", spec.out, tmp_path / "fig").note
     assert note == "runs differ from the paper's settings: planar-reacher/bc-t bc.epochs 200 (paper 30000)"
+
+
+def test_learning_curves_leave_out_values_whose_span_overflows_an_axis(tmp_path, monkeypatch):
+    """A column with 1e308 beside -1e308 (a diverged run, a damaged table) made matplotlib's axis layout
+    fail; such values are left out of the curve, and the panel's title counts them."""
+    rows = [
+        {"iteration": str(i), "train/success_rate": value, "test/success_rate": "0.5"}
+        for i, value in enumerate(["1e308", "-1e308", "0.25", "inf"])
+    ]
+    titles = []
+    original = plt.Figure.savefig
+
+    def keep_titles(figure, *args, **kwargs):
+        titles.extend(ax.get_title() for ax in figure.axes)
+        return original(figure, *args, **kwargs)
+
+    monkeypatch.setattr(plt.Figure, "savefig", keep_titles)
+    plot_learning_curves(rows, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").stat().st_size > 1000
+    assert titles[0] == "success rate (best component) (3 value(s) beyond +-1e300 not drawn)"

@@ -117,6 +117,10 @@ def plot_demonstrations(spec, task, paths: np.ndarray, contexts: np.ndarray, pat
     plt.close(fig)
 
 
+#: the largest magnitude a learning curve draws (see :func:`plot_learning_curves`)
+PLOTTABLE = 1e300
+
+
 def plot_learning_curves(
     rows: list[dict[str, str]], path: Path, metrics: tuple[str, ...] = ("success_rate",)
 ) -> None:
@@ -139,15 +143,21 @@ def plot_learning_curves(
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3), squeeze=False)
     iterations = np.array([float(r["iteration"]) for r in rows])
     for ax, (label, columns) in zip(axes[0], panels, strict=True):
+        left_out = 0
         for column in columns:
             values = np.array([float(r[column]) if r.get(column, "") != "" else np.nan for r in rows])
-            keep = ~np.isnan(values)
+            # matplotlib cannot lay out an axis whose span overflows a float (1e308 beside -1e308): such
+            # values (a diverged run, a damaged table) are left out of the curve and counted in the title
+            keep = np.isfinite(values) & (np.abs(values) <= PLOTTABLE)
+            left_out += int((~np.isnan(values) & ~keep).sum())
             ax.plot(
                 iterations[keep],
                 values[keep],
                 label=column.split("/")[0] if column.startswith(("train", "test")) else column.split("/")[-1],
             )
-        ax.set_title(label, fontsize=9)
+        ax.set_title(
+            label + (f" ({left_out} value(s) beyond +-1e300 not drawn)" if left_out else ""), fontsize=9
+        )
         ax.set_xlabel("iteration", fontsize=8)
         ax.legend(fontsize=7)
         ax.tick_params(labelsize=7)
