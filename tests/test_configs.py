@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from vigor import names
 from vigor.cli import app
-from vigor.config import DataConfig, EvaluationConfig, Range
+from vigor.config import DataConfig, EvaluationConfig, Range, TrainingConfig
 from vigor.errors import UserError
 from vigor.runner import resolve_config
 from vigor.settings import METHOD_SECTIONS
@@ -246,7 +246,7 @@ def _invalid_value(annotation) -> str:
 
 def _every_field():
     for method, sections in METHOD_SECTIONS.items():
-        every = {"data": DataConfig, "evaluation": EvaluationConfig, **sections}
+        every = {"data": DataConfig, "evaluation": EvaluationConfig, "training": TrainingConfig, **sections}
         for section, cls in every.items():
             hints = typing.get_type_hints(cls, include_extras=True)
             for field in dataclasses.fields(cls):

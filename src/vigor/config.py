@@ -121,6 +121,23 @@ class EvaluationConfig(Section):
 
 
 @dataclass
+class TrainingConfig(Section):
+    """When a run stops: after ``iterations`` (``fixed``, the packaged default), or once the train
+    contexts' metrics have stopped improving (``converged``; the paper trains "until convergence").
+
+    ``converged`` reads only train-context metrics of the evaluated iterations (``train/success_rate``,
+    ``train/distinct_solutions``, each larger-is-better): the run stops after iteration ``i`` when neither
+    reached a new best by more than ``tolerance`` in the last ``window`` iterations, and ``i + 1 >=
+    min_iterations``; ``iterations`` stays the maximum (:func:`vigor.methods.driver.converged_at`).
+    """
+
+    stop: Literal["fixed", "converged"] = "fixed"
+    window: Annotated[int, Range(1, 1_000_000)] = 40
+    min_iterations: Annotated[int, Range(1, 1_000_000)] = 60
+    tolerance: Annotated[float, Range(0.0, 1e6)] = 0.0
+
+
+@dataclass
 class Config(Section):
     """A whole run: the settings every run has and, in ``sections``, those of its method.
 
@@ -135,6 +152,7 @@ class Config(Section):
     descriptor: str = "geometric"
     data: DataConfig = field(default_factory=DataConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
     #: the method's sections by name (``policy``, ``discriminator``, ...), each a dataclass
     sections: dict[str, Any] = field(default_factory=dict)
 
@@ -238,7 +256,8 @@ def apply_overrides(section: Any, values: dict[str, Any], source: str, prefix: s
 
 def check_sections(config: Config, source: str) -> None:
     """Run every section's own ``check(where)`` (constraints between fields)."""
-    for name, section in (("data", config.data), ("evaluation", config.evaluation), *config.sections.items()):
+    common = (("data", config.data), ("evaluation", config.evaluation), ("training", config.training))
+    for name, section in (*common, *config.sections.items()):
         check = getattr(section, "check", None)
         if check is not None:
             check(f"{source}: {name}")

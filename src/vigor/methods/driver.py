@@ -8,9 +8,10 @@ everything else, the same for every method:
 1. the method builds its initial state from the seed (:meth:`Method.setup`); on ``--resume`` the last
    checkpoint is restored into it, and rows written after that checkpoint are dropped;
 2. an optional one-off phase (:meth:`Method.prepare`, e.g. EM+D-REX's reward learning);
-3. iterations of :meth:`Method.update` until :meth:`Method.finished`, each followed by an evaluation of the
-   train and test policies (every ``evaluation.every`` iterations and after the last), a row of
-   ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
+3. iterations of :meth:`Method.update` until :meth:`Method.finished` (or, with ``training.stop:
+   converged``, until the train contexts' metrics stop improving, :func:`converged`), each followed by an
+   evaluation of the train and test policies (every ``evaluation.every`` iterations and after the last), a
+   row of ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
 4. ``summary.json`` and the plots of the final policies.
 
 A checkpoint is the method's :meth:`Method.state_dict` plus the driver's own entries (:data:`DRIVER_ENTRIES`:
@@ -23,16 +24,17 @@ after that is a bug of the method and surfaces as its traceback.
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, ClassVar
 
 import torch
 
-from vigor.config import Config
+from vigor.config import Config, TrainingConfig
 from vigor.demos.split import ExperimentData
 from vigor.errors import RunInterrupted, UserError
 from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits, split_summary
@@ -156,9 +158,48 @@ class Method(ABC):
         return {}
 
 
+# ---------------------------------------------------------------------------------------------- stopping
+#: The train-context metrics that ``training.stop: converged`` watches (both larger-is-better).
+CONVERGENCE_METRICS = ("train/success_rate", "train/distinct_solutions")
+
+
+def converged(rows: Sequence[Mapping[str, Any]], training: TrainingConfig) -> bool:
+    """Whether a run whose ``metrics.csv`` rows so far are ``rows`` (numbers or their text) stops now by
+    ``training`` (:class:`~vigor.config.TrainingConfig`): with ``stop: converged``, the last row is an
+    evaluated iteration ``i`` with ``i + 1 >= min_iterations``, and no metric of
+    :data:`CONVERGENCE_METRICS` rose above its best before the last ``window`` iterations by more than
+    ``tolerance`` within them. No test-context metric is read. A run that logs none of the metrics only
+    stops by its ``iterations``."""
+    if training.stop != "converged" or not rows:
+        return False
+    last = int(float(rows[-1]["iteration"]))
+    if last + 1 < training.min_iterations or rows[-1].get(CONVERGENCE_METRICS[0]) in (None, ""):
+        return False
+    for metric in CONVERGENCE_METRICS:
+        values = [
+            (int(float(row["iteration"])), float(row[metric]))
+            for row in rows
+            if row.get(metric) not in (None, "")
+        ]
+        before = [v for i, v in values if i <= last - training.window and math.isfinite(v)]
+        recent = [v for i, v in values if i > last - training.window and math.isfinite(v)]
+        if not before or (recent and max(recent) > max(before) + training.tolerance):
+            return False
+    return True
+
+
+def converged_at(rows: Sequence[Mapping[str, Any]], training: TrainingConfig) -> int | None:
+    """The iteration after which :func:`converged` stops a run whose rows are ``rows`` (None: never): what
+    the rule would have saved on a run that ran its fixed ``iterations`` (benchmarks/convergence.py)."""
+    for end in range(1, len(rows) + 1):
+        if converged(rows[:end], training):
+            return int(float(rows[end - 1]["iteration"]))
+    return None
+
+
 # ---------------------------------------------------------------------------------------------- driver
 #: Settings a resumed run may change: they do not shape its state (length, evaluation, chunking for speed).
-RESUMABLE_CHANGES = ("iterations", "evaluation.", "discriminator.chunk_size", "data.demos")
+RESUMABLE_CHANGES = ("iterations", "evaluation.", "training.", "discriminator.chunk_size", "data.demos")
 
 
 def provenance(config: Config) -> dict[str, Any]:
@@ -237,6 +278,7 @@ def _train(
     iteration = 0
     if checkpoint is not None and "iteration" in checkpoint:
         iteration = restore(method, run, checkpoint)
+    training = config.training
 
     def save() -> None:
         run.save_checkpoint(
@@ -255,8 +297,12 @@ def _train(
         method.prepare(run, checkpoint, clock, save)
     for name in ROW_FILES:
         run.truncate_rows(name, iteration - 1)
+    # the rows so far, which the convergence rule reads (on resume: those kept in metrics.csv)
+    history: list[dict[str, Any]] = (
+        run.read_rows("metrics.csv") if iteration and training.stop != "fixed" else []
+    )
     splits = None
-    while not method.finished(iteration):
+    while not method.finished(iteration) and not converged(history, training):
         started = time.perf_counter()
         timer = PhaseTimer()
         with clock.running():
@@ -267,6 +313,7 @@ def _train(
                 metrics.update(evaluation_row)
         row: dict[str, float] = {"iteration": iteration, "wall_time_s": clock(), **metrics}
         run.append_row("metrics.csv", row)
+        history.append(row)
         run.append_row(
             "timings.csv", {"iteration": iteration, **timer.seconds, "total": time.perf_counter() - started}
         )
@@ -274,7 +321,7 @@ def _train(
         save()
         if progress is not None:
             progress(*method.progress(iteration), row)
-        if stop_requested() and not method.finished(iteration):
+        if stop_requested() and not method.finished(iteration) and not converged(history, training):
             raise interrupted(run, f"after iteration {iteration - 1}")
         if memory_limit is not None and (peak := peak_resident_bytes()) > memory_limit:
             raise over_memory(run, iteration - 1, peak, memory_limit)
@@ -285,6 +332,8 @@ def _train(
     if method.progress_unit != "iterations":
         run_length[method.progress_unit] = method.progress(iteration)[0]
     summary = build_summary(config, method.task, method.data, splits, run_length, clock())
+    if training.stop == "converged":  # whether the rule stopped it before its maximum of iterations
+        summary["converged"] = not method.finished(iteration)
     summary.update(method.summary_extras())
     run.write_summary(summary)
     if plots:
