@@ -22,9 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     interrupts.install()
     try:
         return _attempt(argv if argv is not None else sys.argv[1:])
-    except KeyboardInterrupt:
-        print(interrupts.INTERRUPTED, file=sys.stderr)
-        return interrupts.EXIT_STATUS
+    except KeyboardInterrupt:  # ends the process itself: see vigor.interrupts on code run from strings
+        interrupts.exit_interrupted()
+        raise  # not reached
 
 
 def _attempt(argv: list[str]) -> int:
