@@ -327,17 +327,25 @@ def _train(
             raise over_memory(run, iteration - 1, peak, memory_limit)
     if splits is None:  # resumed after the last iteration had already run
         _, splits = method.evaluate(iteration - 1)
+    summary = _final_summary(method, splits, iteration, clock())
+    run.write_summary(summary)
+    if plots:
+        write_plots(run, config, method.task, method.data, splits)
+    return summary
+
+
+def _final_summary(
+    method: Method, splits: dict[str, PolicyEvaluation], iteration: int, wall_time_s: float
+) -> dict[str, Any]:
+    """The ``summary.json`` of a run that ended after ``iteration`` completed iterations."""
     # a method's own loop length (BC's epochs, GAIL's rounds) is not config.iterations, which it ignores
     run_length = {"iterations": iteration}
     if method.progress_unit != "iterations":
         run_length[method.progress_unit] = method.progress(iteration)[0]
-    summary = build_summary(config, method.task, method.data, splits, run_length, clock())
-    if training.stop == "converged":  # whether the rule stopped it before its maximum of iterations
+    summary = build_summary(method.config, method.task, method.data, splits, run_length, wall_time_s)
+    if method.config.training.stop == "converged":  # whether the rule ended it before its maximum
         summary["converged"] = not method.finished(iteration)
     summary.update(method.summary_extras())
-    run.write_summary(summary)
-    if plots:
-        write_plots(run, config, method.task, method.data, splits)
     return summary
 
 
