@@ -35,7 +35,7 @@ from vigor.demos import builtin_dataset, load_demos
 from vigor.demos.dataset import DemoDataset, save_dataset
 from vigor.evaluation import split_summary
 from vigor.methods import METHODS
-from vigor.methods.driver import DRIVER_ENTRIES, Method, evaluate_checkpoint, state_mismatch
+from vigor.methods.driver import Method, evaluate_checkpoint, method_entries, state_mismatch
 from vigor.methods.driver import train as run_method
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runner import prepare
@@ -329,8 +329,7 @@ def check_method(
         summary = _run(config, cls, RunDirectory(root / "full"))
         after = RunDirectory(root / "full").load_checkpoint()
         _require(after is not None, f"{name}: the run wrote no checkpoint")
-        state = {key: value for key, value in after.items() if key not in DRIVER_ENTRIES}
-        if problem := state_mismatch(fresh, state):
+        if problem := state_mismatch(fresh, method_entries(after)):
             raise ConformanceError(
                 f"{name}: its state after the run does not fit its state after setup: {problem}"
             )

@@ -371,6 +371,11 @@ def interrupted(run: RunDirectory, where: str) -> RunInterrupted:
 DRIVER_ENTRIES = ("iteration", "elapsed_s", "torch_rng", "made_from")
 
 
+def method_entries(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint without :data:`DRIVER_ENTRIES`: what the method's :meth:`~Method.state_dict` returned."""
+    return {key: value for key, value in checkpoint.items() if key not in DRIVER_ENTRIES}
+
+
 def state_mismatch(expected: Any, found: Any, path: str = "") -> str | None:
     """How a checkpoint's method ``found`` state does not fit the fresh ``expected`` one, or None.
 
@@ -404,7 +409,7 @@ def restore(method: Method, run: RunDirectory, checkpoint: dict[str, Any]) -> in
     """Load a checked checkpoint into ``method`` (after its :meth:`~Method.setup`) and torch's global
     generator; returns the number of completed iterations. A state that does not fit the run's method is
     one line (the module docstring); the method's own ``load_state_dict`` runs unguarded."""
-    state = {key: value for key, value in checkpoint.items() if key not in DRIVER_ENTRIES}
+    state = method_entries(checkpoint)
     if problem := state_mismatch(method.state_dict(), state):
         raise run.damaged(
             "checkpoints/state.pt", f"does not fit this {method.name} run: {problem} (another vigor version?)"
