@@ -1,8 +1,12 @@
-"""Shared fixtures: one torch thread, and the location of the shared human data (tests skip without it)."""
+"""Shared fixtures: one torch thread, the location of the shared human data (tests skip without it), and a
+command run with its peak memory measured."""
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,6 +27,34 @@ def human_planar() -> Path:
     if not HUMAN_PLANAR.is_dir():
         pytest.skip(f"human planar data not found at {HUMAN_PLANAR} (../shared is absent)")
     return HUMAN_PLANAR
+
+
+#: runs the command given as its arguments, then prints the peak resident memory of that child alone (MB)
+_PEAK_WRAPPER = (
+    "import resource, subprocess, sys\n"
+    "code = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)\n"
+    "sys.exit(code)\n"
+)
+
+
+def _vigor_with_peak(
+    *args: str, cwd: Path, env: dict[str, str] | None = None
+) -> tuple[int, str, float, float]:
+    started = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-c", _PEAK_WRAPPER, sys.executable, "-m", "vigor", *args], capture_output=True,
+        text=True, cwd=cwd, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1", **(env or {})},
+    )  # fmt: skip
+    return result.returncode, result.stderr, time.monotonic() - started, float(result.stdout)
+
+
+@pytest.fixture
+def vigor_with_peak():
+    """``vigor_with_peak(*args, cwd=..., env=None)`` runs ``vigor ARGS`` as the child of a fresh interpreter
+    and returns its exit status, its stderr, its wall time (s) and its peak resident memory (MB, the child's
+    alone, start-up included)."""
+    return _vigor_with_peak
 
 
 _FUZZ_COUNTS: dict[str, int] = {}

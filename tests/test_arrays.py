@@ -41,14 +41,15 @@ def _archive(path: Path, members: dict[str, bytes]) -> Path:
     return path
 
 
-def _bomb(path: Path, member: str) -> Path:
-    """An honest archive (header and data agree) whose one member unpacks to BOMB_BYTES of zeros."""
+def _bomb(path: Path, *members: str, size: int = BOMB_BYTES) -> Path:
+    """An honest archive (header and data agree) whose members unpack to ``size`` bytes of zeros each."""
     chunk = bytes(1 << 24)
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
-        with archive.open(member, "w", force_zip64=True) as handle:
-            handle.write(_header((BOMB_BYTES // 8,)))
-            for _ in range(BOMB_BYTES // len(chunk)):
-                handle.write(chunk)
+        for member in members:
+            with archive.open(member, "w", force_zip64=True) as handle:
+                handle.write(_header((size // 8,)))
+                for _ in range(size // len(chunk)):
+                    handle.write(chunk)
     return path
 
 
@@ -58,6 +59,8 @@ def bombs(tmp_path_factory) -> dict[str, Path]:
     return {
         "dataset": _bomb(folder / "dataset.npz", "contexts.npy"),
         "original": _bomb(folder / "promp_weights.npz", "arr_0.npy"),
+        # two members of 640 MiB each: each under the default cap of 1 GiB, 1.25 GiB together
+        "pair": _bomb(folder / "pair.npz", "contexts.npy", "trajectories.npy", size=5 << 27),
     }
 
 
@@ -107,6 +110,67 @@ def test_dataset_members_are_refused_by_dtype_size_emptiness_and_values(tmp_path
     with pytest.raises(UserError, match=re.escape(message)) as error:
         load_dataset(_archive(tmp_path / "bad.npz", members))
     assert "\n" not in str(error.value)
+
+
+def _original_folder(root: Path) -> Path:
+    """A planar ``promp_fits/`` folder whose files have the shapes the importer reads (5 of 9 contexts with
+    3 demonstrations); its weights and rollouts need not agree: the tests below replace one file by a bomb,
+    refused when it is read."""
+    folder = root / "planar" / "promp_fits"
+    folder.mkdir(parents=True)
+    np.savez(folder / "promp_weights.npz", np.zeros((5, 3, 25)))
+    np.savez(folder / "angles.npz", np.zeros((5, 3, 30, 9)))
+    np.save(folder / "contexts.npy", np.zeros((9, 4)))
+    return root / "planar"
+
+
+def _header_only_npz(path: Path, members: dict[str, tuple[tuple[int, ...], str]]) -> Path:
+    return _archive(path, {f"{name}.npy": _header(shape, dtype) for name, (shape, dtype) in members.items()})
+
+
+#: the bad inputs of issue 24's first class, each as the command that met it: (file to write or None, what
+#: it holds, the command's arguments, the error's fragment); FOLDER is an original layout holding the file
+CLI_BOMBS = {
+    "complex-contexts": ("d.npz", {"contexts": ((250_000_000,), "<c16")}, ["--demos"], "complex128"),
+    "byte-strings": ("d.npz", {"source": ((33_440,), "|S100000")}, ["--demos"], "bytes a file may hold"),
+    "two-members": ("d.npz", "pair", ["--demos"], "its arrays need 1342177280 bytes together"),
+    "compressed-dataset": ("d.npz", "dataset", ["--demos"], "bytes a file may hold"),
+    "contexts-1e9": ("promp_fits/contexts.npy", ((10**9, 4), "<f8"), ["import"], "claims shape"),
+    "weights-1e8": ("promp_fits/promp_weights.npz", {"arr_0": ((10**8, 10, 25), "<f8")}, ["import"],
+                    "bytes a file may hold"),
+    "compressed-weights": ("promp_fits/promp_weights.npz", "original", ["import"], "promp_weights.npz: "),
+    "zero-size-weights": ("promp_fits/promp_weights.npz", {"arr_0": ((0, 10, 25), "<f8")}, ["import"],
+                          "empty"),
+    "generate-contexts": (None, None, ["generate", "--contexts", "100000000"], "--contexts"),
+    "generate-demos": (None, None, ["generate", "--demos", "100000000"], "--demos"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CLI_BOMBS.values(), ids=CLI_BOMBS.keys())
+def test_the_bombs_are_one_line_from_the_command_line_before_500_mb(tmp_path, bombs, vigor_with_peak, case):
+    """Each as ``vigor`` met it (``train --demos``, ``demos import-original``, ``demos generate``): exit
+    status 2, one ``error:`` line, under 60 s, and the command's peak memory (start-up included) < 500 MB."""
+    file, content, args, fragment = case
+    folder = _original_folder(tmp_path / "original")
+    if file is not None:
+        target = (folder if args == ["import"] else tmp_path) / file
+        if isinstance(content, str):  # a compressed bomb of the fixture
+            target.write_bytes(bombs[content].read_bytes())
+        elif isinstance(content, dict):
+            _header_only_npz(target, content)
+        else:
+            target.write_bytes(_header(*content) + bytes(64))
+    command = {
+        "--demos": ["train", "planar-reacher", "--demos", str(tmp_path / "d.npz"), "--out", "run"],
+        "import": ["demos", "import-original", str(folder), "--task", "planar-reacher", "--out", "out.npz"],
+        "generate": ["demos", "generate", "planar-reacher", "--out", "out.npz", *args[1:]],
+    }[args[0]]
+    code, stderr, seconds, peak_mb = vigor_with_peak(*command, cwd=tmp_path)
+    assert code == 2, stderr
+    assert stderr.count("\n") == 1 and stderr.startswith("error: "), stderr
+    assert fragment in stderr and "Traceback" not in stderr
+    assert seconds < 60 and peak_mb < 500, (seconds, peak_mb)
+    assert not (tmp_path / "out.npz").exists()
 
 
 @pytest.mark.parametrize(

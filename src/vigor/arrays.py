@@ -96,21 +96,23 @@ def _read_npz(
             if key in seen:
                 raise UserError(f"{where}: key {key!r} appears twice")
             seen.add(key)
+        labelled = []  # (member, key, how errors name it)
         for info in members:
             key = info.filename.removesuffix(".npy")
-            try:
-                label = f"{key} " if name_members else ""
+            labelled.append((info, key, f"{key} " if name_members else ""))
+        try:
+            for info, key, label in labelled:  # every header, and the members together, before any is read
                 with archive.open(info) as member:
-                    nbytes = _check_header(member, info.file_size, label, where, patterns.get(key), cap)
-                total += nbytes
+                    total += _check_header(member, info.file_size, label, where, patterns.get(key), cap)
                 if total > cap:
                     raise UserError(_too_large(where, f"its arrays need {total} bytes together", cap))
+            for info, key, label in labelled:
                 with archive.open(info) as member:
                     arrays[key] = _read_member(member, label, where)
-            except UserError:
-                raise
-            except _READ_ERRORS:
-                raise UserError(f"{where}: not a valid .npz file (truncated or wrong format)") from None
+        except UserError:
+            raise
+        except _READ_ERRORS:
+            raise UserError(f"{where}: not a valid .npz file (truncated or wrong format)") from None
     return arrays
 
 
