@@ -87,6 +87,19 @@ def test_nan_values(tmp_path, small_dataset):
     )
 
 
+@pytest.mark.parametrize("row", ["demo-context", "other-context"])
+def test_a_context_far_outside_the_task_is_refused(tmp_path, small_dataset, row):
+    """A context of 1e300 trained with exit status 0, overflow warnings on stderr (issue 24)."""
+    contexts = small_dataset.contexts.copy()
+    others = np.setdiff1d(np.arange(len(contexts)), small_dataset.demo_context_ids)
+    contexts[small_dataset.demo_context_ids[0] if row == "demo-context" else others[0], 0] = 1e300
+    write_variant(tmp_path / "far.npz", small_dataset, contexts=contexts)
+    result = vigor("train", "planar-reacher", "--demos", "far.npz", "--iterations", "1", "--out", "run",
+                   cwd=tmp_path)  # fmt: skip
+    assert_one_line_error(result, "far.npz", "contexts", "outside planar-reacher's bound")
+    assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
 def test_dataset_of_another_task(tmp_path, small_dataset):
     write_variant(tmp_path / "other.npz", small_dataset, task=np.array("panda-reacher"))
     assert_one_line_error(

@@ -257,6 +257,10 @@ BAD_FILES: dict[str, tuple[Callable[[Path, DemoDataset], None], str]] = {
     ),
     "nan-contexts": (_modified(contexts=_with_nan), "contexts contains NaN or infinite values"),
     "nan-descriptors": (_modified(descriptors=_with_nan), "descriptors contains NaN or infinite values"),
+    "huge-context": (
+        _modified(contexts=lambda a: np.where(np.arange(a.size).reshape(a.shape) == 1, 1e300, a)),
+        "contexts: context 0 coordinate 1 = 1e+300 lies outside planar-reacher's bound +-10",
+    ),
     "ids-out-of-range": (_modified(demo_context_ids=np.array([4, 0, 7])), "demo_context_ids out of range"),
     "ids-negative": (_modified(demo_context_ids=np.array([4, -1, 2])), "demo_context_ids out of range"),
     "ids-duplicate": (

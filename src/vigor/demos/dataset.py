@@ -220,7 +220,8 @@ def validate_dataset(
     ``demo_context_ids`` ``[C_demo]`` integers, unique, in ``[0, C_all)``, ``C_demo >= 1``; ``trajectories``
     ``[C_demo, N, task.num_steps, task.promp.num_dof]`` with ``N >= 1``; ``weights``
     ``[C_demo, N, task.promp.num_params]``; ``descriptors`` ``[C_demo, N, T, task.num_features]`` (the last
-    entry only when ``check_descriptor_features``); all numeric arrays finite.
+    entry only when ``check_descriptor_features``); all numeric arrays finite; the contexts within the
+    task's ``context_limit``.
 
     Args:
         dataset: the dataset to check.
@@ -268,6 +269,10 @@ def validate_dataset(
         value = getattr(dataset, key)
         if value is not None and not np.isfinite(value).all():
             raise UserError(f"{path}: {key} contains NaN or infinite values")
+    try:  # finite but far outside what the task can mean (1e300): refused, never trained on
+        task.validate_contexts(dataset.contexts)
+    except ValueError as error:
+        raise UserError(f"{path}: contexts: {error}") from None
 
 
 class _ShapeChecker:
