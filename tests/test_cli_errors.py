@@ -154,6 +154,17 @@ def test_evaluate_samples_are_checked_like_the_setting(tmp_path, small_run, samp
     )
 
 
+def test_evaluate_with_more_samples_than_memory_allows_is_one_line(tmp_path, small_run):
+    """100,000 samples per component are inside the setting's range, but evaluating them at once needs
+    about 34 GB on the Planar Reacher: refused by the same memory check as a run, before any work."""
+    result = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "evaluate", str(small_run), "--samples", "100000"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+        env={**os.environ, "VIGOR_MAX_MEMORY_GIB": "4"},
+    )  # fmt: skip
+    assert_one_line_error(result, "planar-reacher/vigor", "GiB")
+
+
 @pytest.mark.parametrize(
     "option", [["--set", "seed=3"], ["--seed", "3"], ["--demos", "x.npz"], ["--out", "elsewhere"],
                ["--config", "c.yaml"]],

@@ -61,6 +61,13 @@ def evaluate_policies(
     return PolicyEvaluation(component_metrics, paths.mean(axis=2), paths)
 
 
+def evaluation_bytes(task: Task, num_contexts: int, num_components: int, num_samples: int) -> int:
+    """Estimated working memory of :func:`evaluate_splits`: every context's ``num_components`` components
+    with ``num_samples`` samples each, evaluated at once (``evaluation.samples_per_component=100000`` of the
+    Planar Reacher's 12 contexts and 5 components are 6 M samples, about 34 GB)."""
+    return num_contexts * num_components * num_samples * task.evaluation_bytes_per_sample()
+
+
 def best_component(values: np.ndarray, higher_is_better: bool) -> np.ndarray:
     """Per context, the best component's value, ``[C]`` from ``[C, K]``."""
     return values.max(axis=1) if higher_is_better else values.min(axis=1)

@@ -116,7 +116,9 @@ def evaluate_run(
     if samples is not None:  # checked like the setting it overrides
         apply_overrides(config, {"evaluation": {"samples_per_component": samples}}, "--samples")
     task, data = prepare(config)
-    splits = evaluate_checkpoint(method_class(config.method)(config, task, data), run)
+    method = method_class(config.method)(config, task, data)
+    check_memory(method, memory_limit_bytes())  # --samples may ask for more than the run itself used
+    splits = evaluate_checkpoint(method, run)
     return config, task, data, splits
 
 

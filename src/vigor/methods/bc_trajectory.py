@@ -46,6 +46,7 @@ import torch
 
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
+from vigor.evaluation import evaluation_bytes
 from vigor.methods.driver import Method
 from vigor.optim import Adam, EarlyStopping
 from vigor.policy.gmm import GaussianMixtures
@@ -246,8 +247,9 @@ class TrajectoryBC(Method):
         """The network's float32 parameters with their gradient and Adam's two moments (4 copies; a fifth,
         the early-stopping snapshot, with ``bc.patience``), and while a checkpoint is written two more of
         parameters, moments and snapshot each (the state's clones and the file's content, built in
-        place). The demonstrations and the evaluation are small. Measured against peaks in
-        benchmarks/memory_estimate.py."""
+        place), and the evaluation of every context's components (small unless
+        ``evaluation.samples_per_component`` is large). The demonstrations are small. Measured against
+        peaks in benchmarks/memory_estimate.py."""
         bc, task = self.config.bc, self.task
         context_dim = math.prod(self.data.contexts.shape[1:])
         parameters = MixtureDensityMLP.num_parameters(
@@ -259,7 +261,9 @@ class TrajectoryBC(Method):
             bc.train_mixture_weights,
         )
         snapshot = 1 if bc.patience else 0
-        return 4 * parameters * (4 + snapshot + 2 * (3 + snapshot))
+        samples = self.config.evaluation.samples_per_component
+        evaluation = evaluation_bytes(task, len(self.data.contexts), bc.num_components, samples)
+        return 4 * parameters * (4 + snapshot + 2 * (3 + snapshot)) + evaluation
 
     def finished(self, iteration: int) -> bool:
         return self.trainer.done

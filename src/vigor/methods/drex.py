@@ -45,6 +45,7 @@ from vigor.config import Config
 from vigor.demos.split import ExperimentData
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
 from vigor.errors import UserError
+from vigor.evaluation import evaluation_bytes
 from vigor.methods.driver import Method, RunClock, interrupted, provenance
 from vigor.methods.policy_search import (
     ComponentScore,
@@ -292,7 +293,12 @@ class Drex(Method):
     def memory_bytes(self) -> int:
         config, task = self.config, self.task
         ranked = config.drex.num_samples * task.num_steps * task.num_features * 4
-        return policy_update_bytes(config, task, len(self.data.contexts)) + 4 * ranked
+        contexts, samples = len(self.data.contexts), config.evaluation.samples_per_component
+        return (
+            policy_update_bytes(config, task, contexts)
+            + 4 * ranked
+            + evaluation_bytes(task, contexts, config.policy.num_components, samples)
+        )
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:
         score = ranking_score(self._policies, self.reward, self.config.drex.reward_alpha, timer)

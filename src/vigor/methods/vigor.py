@@ -23,6 +23,7 @@ import torch
 from vigor.config import Config
 from vigor.demos.split import expert_descriptors
 from vigor.discriminator.training import DiscriminatorEnsemble
+from vigor.evaluation import evaluation_bytes
 from vigor.methods.driver import Method
 from vigor.methods.policy_search import improve_components, initial_policies, policy_update_bytes
 from vigor.policy.gmm import GaussianMixtures
@@ -112,10 +113,12 @@ class Vigor(Method):
         # layer plus the input and output and the autograd copies: 5 tensors at 2 layers, measured
         # (benchmarks/memory_estimate.py)
         activations = disc.num_discriminators * disc.chunk_size * disc.channels * task.num_steps * 4
+        samples = config.evaluation.samples_per_component
         return (
             policy_update_bytes(config, task, len(self.data.contexts))
             + 2 * learner
             + (disc.layers + 3) * activations
+            + evaluation_bytes(task, len(self.data.contexts), config.policy.num_components, samples)
         )
 
     def update(self, iteration: int, timer: PhaseTimer) -> dict[str, float]:

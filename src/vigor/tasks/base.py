@@ -130,6 +130,16 @@ class Task(ABC):
         """Descriptors ``[N, T, F]`` of ProMP parameters ``[N, D]`` in contexts ``[N, c]``."""
         return self.descriptors(self.trajectories(weights), contexts)
 
+    def evaluation_bytes_per_sample(self) -> int:
+        """Working memory of evaluating one ProMP sample, when a batch of them is evaluated at once
+        (``vigor.evaluation.evaluate_policies``): the sample, its trajectory twice, the forward kinematics
+        of its path (about ``dof + 1`` points per step) and its end-effector path, in float64. Measured on
+        the reachers: 5.7 and 14.1 kB against this formula's 6.0 and 14.8 kB; a task whose metrics
+        simulate each episode overrides it with its own measurement."""
+        steps, dof = self.num_steps, self.promp.num_dof
+        coordinates = self.end_effector_path(torch.zeros(1, steps, dof, dtype=torch.float64)).shape[-1]
+        return 8 * (self.promp.num_params + steps * (2 * dof + (dof + 2) * coordinates))
+
     def with_start(self, start: ArrayLike) -> Task:
         """A copy of this task whose ProMP rollouts start at ``start [dof]`` (a dataset's own start
         configuration, e.g. the original Panda data's)."""

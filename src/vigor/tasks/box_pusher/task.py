@@ -259,6 +259,11 @@ class BoxPusher(Task):
         result = self.simulate(trajectories)
         return pose_metrics(torch.as_tensor(result.final_pose), contexts)
 
+    def evaluation_bytes_per_sample(self) -> int:
+        """The simulation's record of every episode dominates: 52-55 kB per sample measured (1,200 and
+        4,800 samples evaluated at once), counted as 64 kB."""
+        return 64_000
+
     def end_effector_path(self, trajectories: ArrayLike) -> torch.Tensor:
         return as_tensor(trajectories)
 
