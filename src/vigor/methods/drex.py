@@ -249,6 +249,7 @@ class Drex(Method):
     from the seed."""
 
     name = "drex"
+    tables = (REWARD_LEARNING_CSV,)
 
     def setup(self) -> None:
         config, task = self.config, self.task

@@ -80,10 +80,14 @@ class Method(ABC):
     Class attributes:
         name: the method's name on the command line.
         progress_unit: what :meth:`progress` counts (``iterations``, ``epochs``).
+        tables: the CSV tables the method writes into the run directory beside ``metrics.csv`` and
+            ``timings.csv`` (EM+D-REX's ``reward_learning.csv``); the driver checks them, with those two,
+            before the run starts.
     """
 
     name: ClassVar[str]
     progress_unit: ClassVar[str] = "iterations"
+    tables: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config: Config, task: Task, data: ExperimentData) -> None:
         self.config, self.task, self.data = config, task, data
@@ -291,12 +295,14 @@ def _train(
             }
         )
 
+    for name in method.tables:  # a damaged table is one error line before any progress is shown
+        run.read_table(name)
+    for name in ROW_FILES:  # the rows after the checkpoint go (read and checked, as above)
+        run.truncate_rows(name, iteration - 1)
     if progress is not None:  # the run's inputs are read and checked: from here on it runs
         progress(*method.progress(iteration), {})
     with clock.running():
         method.prepare(run, checkpoint, clock, save)
-    for name in ROW_FILES:
-        run.truncate_rows(name, iteration - 1)
     # the rows so far, which the convergence rule reads (on resume: those kept in metrics.csv)
     history: list[dict[str, Any]] = (
         run.read_rows("metrics.csv") if iteration and training.stop != "fixed" else []
