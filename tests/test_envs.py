@@ -302,6 +302,20 @@ def test_step_refuses_non_finite_and_non_numeric_actions(env_id, bad):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("value", [1e300, -1e300], ids=["1e300", "-1e300"])
+def test_huge_finite_actions_keep_observations_finite(env_id, value):
+    """1e300 made the Box Pusher's observations non-finite (issue 24): actions are clipped to the action
+    space, every observation, reward and metric of the episode stays finite."""
+    env = gymnasium.make(env_id, dtype=np.float64)
+    observation, _ = env.reset(seed=0)
+    terminated = False
+    while not terminated:
+        observation, reward, terminated, _, info = env.step(np.full(env.action_space.shape[0], value))
+        assert np.isfinite(observation).all() and np.isfinite(reward)
+    assert all(np.isfinite(v) for v in info["metrics"].values())
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
 def test_reset_refuses_contexts_outside_the_tasks_bounds(env_id):
     env = gymnasium.make(env_id)
     context = env.reset(seed=0)[1]["context"]

@@ -34,6 +34,9 @@ SMALL = [
 SET = [item for assignment in SMALL for item in ("--set", assignment)]
 
 
+COMMANDS = {"evaluate": ["evaluate"], "resume": ["train", "--resume"], "plot": ["plot"]}
+
+
 def vigor(*args: str, cwd: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "vigor.cli", *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -83,6 +86,37 @@ def test_a_flipped_byte_anywhere_in_a_checkpoint_is_refused(tmp_path, finished_r
             run.load_checkpoint()
     file.write_bytes(original)
     assert run.load_checkpoint()["iteration"] == 2
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_a_flipped_byte_is_one_line_in_every_command(tmp_path, finished_run, command):
+    """The commands that loaded it silently with exit status 0 (issue 24): evaluate, plot and resume."""
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    file = run / "checkpoints" / "state.pt"
+    damaged = bytearray(file.read_bytes())
+    damaged[len(damaged) // 2] ^= 0x10  # inside a tensor's data
+    file.write_bytes(bytes(damaged))
+    result = CliRunner().invoke(app, [*COMMANDS[command], str(run)])
+    assert result.exit_code == 2, result.output
+    assert "state.pt: damaged checkpoint (its sha256 digest does not match" in one_line(result.output)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "resume"])
+def test_a_plain_pickle_checkpoint_is_one_line_without_torchs_warning(tmp_path, finished_run, command):
+    """A plain pickle behind a valid digest reaches torch's weights-only unpickler, which warns in two lines
+    about its pickle protocol before refusing it; stderr holds the one error line alone (a child process:
+    pytest would catch the warning itself)."""
+    import pickle
+
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    payload = pickle.dumps({"iteration": 2, "policies": {"means": [0.0, 1.0]}})
+    (run / "checkpoints" / "state.pt").write_bytes(framed_checkpoint(payload))
+    process = vigor(*COMMANDS[command], str(run), cwd=tmp_path)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 2, stderr
+    assert stderr.count("\n") == 1 and stderr.startswith("error: ") and "state.pt: holds objects" in stderr
 
 
 @pytest.mark.parametrize(
@@ -409,6 +443,83 @@ def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_
     assert result.exit_code == 2, result.output
     assert "metrics.csv" in one_line(result.output)
     assert RunDirectory(run).load_checkpoint()["iteration"] == 2  # refused before training an iteration
+
+
+@pytest.mark.parametrize(
+    "damage", ["word", "long field", "carriage return"], ids=["word", "long-field", "carriage-return"]
+)
+def test_a_damaged_timings_table_is_one_line_before_any_progress(tmp_path, finished_run, damage):
+    """It printed the progress report before its error line (issue 24): with a report at every call (an
+    interval of 0 s), stderr holds the error line alone, and no iteration was trained."""
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
+    table = run / "timings.csv"
+    lines = table.read_text().splitlines()
+    fields = lines[1].split(",")
+    fields[1] = {"word": "abc", "long field": "1" * 200_000, "carriage return": "1\r2"}[damage]
+    lines[1] = ",".join(fields)
+    table.write_text("\n".join(lines) + "\n")
+    result = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", "3"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "VIGOR_PROGRESS_INTERVAL_S": "0"},
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and result.stderr.startswith("error: "), result.stderr
+    assert "timings.csv" in result.stderr and "progress" not in result.stderr
+    assert RunDirectory(run).load_checkpoint()["iteration"] == 2
+
+
+#: an EM+D-REX run of seconds (reward learning of a few epochs)
+TINY_DREX = [
+    "data.num_train_contexts=3", "data.num_test_contexts=2", "policy.num_components=2",
+    "policy.samples_per_component=352", "evaluation.samples_per_component=8", "drex.num_samples=600",
+    "discriminator.num_discriminators=2", "discriminator.channels=8", "discriminator.max_epochs=4",
+    "discriminator.warmup=0", "discriminator.patience=2",
+]  # fmt: skip
+
+
+def test_a_damaged_table_of_a_method_is_one_line_before_any_progress(tmp_path):
+    """A method's own table (EM+D-REX's reward_learning.csv, declared in ``Method.tables``) is checked with
+    metrics.csv and timings.csv before the run starts, not when the method first reads it."""
+    run = tmp_path / "run"
+    train(resolve_config("planar-reacher", "drex", overrides=TINY_DREX, iterations=1), run)
+    table = run / "reward_learning.csv"
+    lines = table.read_text().splitlines()
+    lines[1] = lines[1].replace(",", ",abc", 1)
+    table.write_text("\n".join(lines) + "\n")
+    result = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", "2"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "VIGOR_PROGRESS_INTERVAL_S": "0"},
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and "reward_learning.csv" in result.stderr, result.stderr
+    assert RunDirectory(run).load_checkpoint()["iteration"] == 1
+
+
+#: settings inside the declared ranges that passed the memory check and grew past 3.6 GB (issue 24; the
+#: evaluation's samples reached 23 GB on a 23 GB machine before it was killed)
+GROWN = {
+    "num-components": ["--set", "policy.num_components=256"],
+    "evaluation-samples": ["--set", "evaluation.samples_per_component=100000"],
+    "channels": ["--set", "discriminator.channels=4096"],
+    "bc-width": ["--method", "bc-t", "--set", "bc.width=65536"],
+    "noisy-replays": ["--method", "bc-s", "--set", "bc.noisy_replays=10000", "--set", "bc.noise_std=0.1"],
+}
+
+
+@pytest.mark.parametrize("args", GROWN.values(), ids=GROWN.keys())
+def test_a_run_the_estimate_missed_is_refused_under_a_limit(tmp_path, vigor_with_peak, args):
+    """Under a limit of 1.5 GiB each is refused before it starts: one line, well under the limit itself."""
+    code, stderr, seconds, peak_mb = vigor_with_peak(
+        "train", "planar-reacher", *args, "--max-memory", "1.5", "--out", "run", cwd=tmp_path
+    )
+    assert code == 2, stderr
+    assert stderr.count("\n") == 1 and stderr.startswith("error: ") and "Traceback" not in stderr
+    assert "more than the 1.5 GiB it may use" in stderr
+    assert seconds < 60 and peak_mb < 1500, (seconds, peak_mb)
+    assert not (tmp_path / "run" / "metrics.csv").exists()
 
 
 def test_summary_json_stays_json_when_a_metric_is_not_finite(tmp_path):

@@ -155,12 +155,12 @@ def test_a_10000_run_spec_lists_and_reports_every_run(tmp_path):
     grid = {"tasks": ["planar-reacher", "panda-reacher"], "methods": ["vigor", "drex"],
             "seeds": {"from": 0, "to": 99}, "variants": variants}  # fmt: skip
     path = write_spec(tmp_path, {"name": "big"}, grid)
-    dry = vigor_cli("sweep", str(path), "--dry-run", timeout=300)
+    dry = vigor_cli("sweep", str(path), "--dry-run")  # past 60 s before (issue 24); 1.5 s now
     assert dry.returncode == 0, dry.stderr
     assert "big: 10000 runs, 10000 to do" in " ".join(dry.stderr.split())
     listed = [line.split() for line in dry.stderr.splitlines() if line.startswith("  ")]
     assert len(listed) == 10_000 and listed[-1] == ["panda-reacher/drex/v24/seed99", "(pending)"]
-    status = vigor_cli("sweep", "status", str(path), timeout=300)
+    status = vigor_cli("sweep", "status", str(path))
     assert status.returncode == 0, status.stderr
     assert status.stdout.startswith("big: 10000 pending\n")
     rows = [line.split() for line in status.stdout.splitlines()[3:]]
