@@ -268,6 +268,25 @@ def test_bcgmm_s_on_bimodal_demonstrations_evaluates_to_both_modes(tmp_path):
         assert ((closest < PATH_TOLERANCE) & success).any(axis=1).all(), (mode, closest)
 
 
+@pytest.mark.parametrize("method", ["bc-s", "bcgmm-s"])
+def test_minibatches_are_imitations_own_bit_for_bit(method):
+    """The whole-tensor minibatches (ShuffledBatches) train exactly as imitation's DataLoader over the
+    Transitions (set through its public set_demonstrations): the same orders, the same weights. A batch
+    size that does not divide the transitions checks the dropped rest."""
+    config = resolve_config("planar-reacher", method, overrides=["bc.epochs=3", "bc.batch_size=128"])
+    task, data = prepare(config)
+    weights = []
+    for imitations_loader in (False, True):
+        trained = METHODS[method](config, task, data)
+        trained.setup()
+        if imitations_loader:
+            trained.trainer.set_demonstrations(trained.transitions.to_imitation())
+        assert len(trained.transitions) % 128
+        trained.update(0, PhaseTimer())
+        weights.append(trained.trainer.policy.state_dict())
+    assert all(torch.equal(weights[0][key], weights[1][key]) for key in weights[0])
+
+
 def test_noisy_replays_need_noise():
     with pytest.raises(UserError, match="bc.noisy_replays=3 with bc.noise_std=0"):
         resolve_config("planar-reacher", "bc-s", overrides=["bc.noisy_replays=3", "bc.noise_std=0"])

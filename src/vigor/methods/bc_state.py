@@ -19,7 +19,9 @@ the noisy replays teach it the way back.
 
 In the shared driver one iteration is a block of about 1/30 of ``bc.epochs`` epochs (a ``metrics.csv`` row
 with the full-data loss terms, a checkpoint); the shuffles come from torch's global generator, which the
-driver checkpoints, so a resumed run continues bit-identically. Evaluation is closed loop in the
+driver checkpoints, so a resumed run continues bit-identically. The minibatches are cut from whole-epoch
+tensors (:class:`ShuffledBatches`) in the order imitation's own DataLoader would draw, which collated them
+sample by sample (half of a training step's time). Evaluation is closed loop in the
 environment (:mod:`.state_action`), BC-GMM(S) with one fixed component per trajectory.
 """
 
@@ -52,6 +54,38 @@ from vigor.runtime import PhaseTimer, seed_everything
 LOG_BLOCKS = 30
 #: The stream of the noise injection's generator, ``default_rng([seed, NOISE_STREAM])``.
 NOISE_STREAM = 0xDA27
+
+
+class ShuffledBatches:
+    """imitation's minibatches of the expert transitions, cut from whole tensors: every pass a fresh order,
+    full batches of ``batch_size`` (the rest dropped).
+
+    The orders are exactly those of the ``DataLoader(shuffle=True, drop_last=True)`` that imitation builds
+    from a ``Transitions`` object, drawn from torch's global generator in the same way (each pass: the
+    loader's base seed, then the sampler's seed, then a permutation from a generator of that seed;
+    ``tests/test_state_action.py`` trains both ways and compares the weights bit for bit), without its
+    collation of ``batch_size`` per-sample dicts per batch.
+
+    Args:
+        obs: ``[n, ...]`` and acts: ``[n, ...]`` numpy arrays of the transitions.
+        batch_size: ``1 <= batch_size <= n``.
+    """
+
+    def __init__(self, obs: np.ndarray, acts: np.ndarray, batch_size: int) -> None:
+        self.obs, self.acts = torch.as_tensor(obs), torch.as_tensor(acts)
+        self.batch_size = batch_size
+
+    def __iter__(self):
+        torch.empty((), dtype=torch.int64).random_()  # the loader iterator's base seed (drawn, unused)
+        return self._batches()
+
+    def _batches(self):
+        n, b = len(self.obs), self.batch_size
+        seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(seed))
+        for start in range(0, n - b + 1, b):
+            index = order[start : start + b]
+            yield {"obs": self.obs[index], "acts": self.acts[index]}
 
 
 class StateBC(Method):
@@ -108,18 +142,23 @@ class StateBC(Method):
             policy = envs().MixturePolicy(
                 **kwargs, num_components=bc.num_components, train_weights=bc.train_mixture_weights
             )
-        return imitation_bc.BC(
+        # imitation checks the first batch of the loader it is given: that batch's draws are taken back, so
+        # the run's shuffles are those of imitation's own loader
+        rng_state = torch.get_rng_state()
+        trainer = imitation_bc.BC(
             observation_space=observation_space,
             action_space=action_space,
             rng=np.random.default_rng(config.seed),
             policy=policy,
-            demonstrations=transitions.to_imitation(),
+            demonstrations=ShuffledBatches(transitions.obs, transitions.acts, bc.batch_size),
             batch_size=bc.batch_size,
             optimizer_kwargs={"lr": bc.learning_rate},
             ent_weight=bc.entropy_weight,
             device="cpu",
             custom_logger=logger,
         )
+        torch.set_rng_state(rng_state)
+        return trainer
 
     def prepare(self, run: RunDirectory, checkpoint: dict | None, clock: RunClock, save: Any) -> None:
         """Send imitation's logger into the run directory (one folder per start of the run)."""
