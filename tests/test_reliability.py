@@ -425,19 +425,27 @@ def test_a_run_whose_peak_passes_its_limit_stops_with_its_checkpoint(tmp_path):
     assert summary["iterations"] == 3
 
 
-@pytest.mark.parametrize(
-    "damage", ["word", "long field", "carriage return"], ids=["word", "long-field", "carriage-return"]
-)
-@pytest.mark.parametrize("command", ["resume", "plot"])
-def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_run, damage, command):
+#: what a damaged table field holds
+DAMAGES = {"word": "abc", "long-field": "1" * 200_000, "carriage-return": "1\r2"}
+
+
+def _with_damaged_field(finished_run: Path, tmp_path: Path, table: str, column: int, damage: str) -> Path:
+    """A copy of ``finished_run`` whose ``table`` holds ``DAMAGES[damage]`` in ``column`` of its first row."""
     run = tmp_path / "run"
     subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
-    table = run / "metrics.csv"
-    lines = table.read_text().splitlines()
+    file = run / table
+    lines = file.read_text().splitlines()
     fields = lines[1].split(",")
-    fields[2] = {"word": "abc", "long field": "1" * 200_000, "carriage return": "1\r2"}[damage]
+    fields[column] = DAMAGES[damage]
     lines[1] = ",".join(fields)
-    table.write_text("\n".join(lines) + "\n")
+    file.write_text("\n".join(lines) + "\n")
+    return run
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+@pytest.mark.parametrize("command", ["resume", "plot"])
+def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_run, damage, command):
+    run = _with_damaged_field(finished_run, tmp_path, "metrics.csv", 2, damage)
     args = ["train", "--resume", str(run), "--iterations", "3"] if command == "resume" else ["plot", str(run)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, result.output
@@ -445,20 +453,11 @@ def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_
     assert RunDirectory(run).load_checkpoint()["iteration"] == 2  # refused before training an iteration
 
 
-@pytest.mark.parametrize(
-    "damage", ["word", "long field", "carriage return"], ids=["word", "long-field", "carriage-return"]
-)
+@pytest.mark.parametrize("damage", DAMAGES)
 def test_a_damaged_timings_table_is_one_line_before_any_progress(tmp_path, finished_run, damage):
     """It printed the progress report before its error line (issue 24): with a report at every call (an
     interval of 0 s), stderr holds the error line alone, and no iteration was trained."""
-    run = tmp_path / "run"
-    subprocess.run(["cp", "-r", str(finished_run), str(run)], check=True)
-    table = run / "timings.csv"
-    lines = table.read_text().splitlines()
-    fields = lines[1].split(",")
-    fields[1] = {"word": "abc", "long field": "1" * 200_000, "carriage return": "1\r2"}[damage]
-    lines[1] = ",".join(fields)
-    table.write_text("\n".join(lines) + "\n")
+    run = _with_damaged_field(finished_run, tmp_path, "timings.csv", 1, damage)
     result = subprocess.run(
         [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", "3"],
         capture_output=True, text=True, timeout=60, cwd=tmp_path,
