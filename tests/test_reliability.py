@@ -453,19 +453,26 @@ def test_a_damaged_metrics_table_is_one_line_before_any_work(tmp_path, finished_
     assert RunDirectory(run).load_checkpoint()["iteration"] == 2  # refused before training an iteration
 
 
+def _resumed_with_progress_at_every_call(run: Path, iterations: int, cwd: Path) -> str:
+    """``vigor train --resume RUN`` reporting progress at every call (an interval of 0 s) that must fail in
+    one ``error:`` line; returns its stderr."""
+    result = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", str(iterations)],
+        capture_output=True, text=True, timeout=60, cwd=cwd,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "VIGOR_PROGRESS_INTERVAL_S": "0"},
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and result.stderr.startswith("error: "), result.stderr
+    return result.stderr
+
+
 @pytest.mark.parametrize("damage", DAMAGES)
 def test_a_damaged_timings_table_is_one_line_before_any_progress(tmp_path, finished_run, damage):
     """It printed the progress report before its error line (issue 24): with a report at every call (an
     interval of 0 s), stderr holds the error line alone, and no iteration was trained."""
     run = _with_damaged_field(finished_run, tmp_path, "timings.csv", 1, damage)
-    result = subprocess.run(
-        [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", "3"],
-        capture_output=True, text=True, timeout=60, cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1", "VIGOR_PROGRESS_INTERVAL_S": "0"},
-    )  # fmt: skip
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.count("\n") == 1 and result.stderr.startswith("error: "), result.stderr
-    assert "timings.csv" in result.stderr and "progress" not in result.stderr
+    stderr = _resumed_with_progress_at_every_call(run, 3, tmp_path)
+    assert "timings.csv" in stderr and "progress" not in stderr
     assert RunDirectory(run).load_checkpoint()["iteration"] == 2
 
 
@@ -487,13 +494,7 @@ def test_a_damaged_table_of_a_method_is_one_line_before_any_progress(tmp_path):
     lines = table.read_text().splitlines()
     lines[1] = lines[1].replace(",", ",abc", 1)
     table.write_text("\n".join(lines) + "\n")
-    result = subprocess.run(
-        [sys.executable, "-m", "vigor.cli", "train", "--resume", str(run), "--iterations", "2"],
-        capture_output=True, text=True, timeout=60, cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1", "VIGOR_PROGRESS_INTERVAL_S": "0"},
-    )  # fmt: skip
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.count("\n") == 1 and "reward_learning.csv" in result.stderr, result.stderr
+    assert "reward_learning.csv" in _resumed_with_progress_at_every_call(run, 2, tmp_path)
     assert RunDirectory(run).load_checkpoint()["iteration"] == 1
 
 
