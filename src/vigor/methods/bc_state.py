@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -75,11 +76,11 @@ class ShuffledBatches:
         self.obs, self.acts = torch.as_tensor(obs), torch.as_tensor(acts)
         self.batch_size = batch_size
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
         torch.empty((), dtype=torch.int64).random_()  # the loader iterator's base seed (drawn, unused)
         return self._batches()
 
-    def _batches(self):
+    def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
         n, b = len(self.obs), self.batch_size
         seed = int(torch.empty((), dtype=torch.int64).random_().item())
         order = torch.randperm(n, generator=torch.Generator().manual_seed(seed))
