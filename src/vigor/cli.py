@@ -445,7 +445,9 @@ def reproduce(
     drawn = figures.reproduce(figure, sweep_dir, out)
     console.print(f"figure: {drawn.png}\nnumbers: {drawn.csv}")
     if drawn.missing:
-        console.print(f"note: {len(drawn.missing)} runs are not done: {', '.join(drawn.missing)}")
+        count = len(drawn.missing)
+        runs = "1 run is" if count == 1 else f"{count} runs are"
+        console.print(f"note: {runs} not done: {', '.join(drawn.missing)}")
     if drawn.note:
         console.print(f"note: {drawn.note}", markup=False)
 
