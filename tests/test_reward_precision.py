@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from vigor import runtime
 from vigor.discriminator import nets
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.members import resolve_precision
 from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.policy.gmm import GaussianMixtures
 from vigor.policy.more import fit_quadratic_surrogate, more_step
@@ -45,7 +47,7 @@ SETTINGS = [
         # the planar case runs the unfused bfloat16 path everywhere; the Panda's 92,160 series take
         # 100 s in ATen's emulated bfloat16 on such a CPU, where ``auto`` resolves to float32 anyway
         marks=pytest.mark.skipif(
-            not nets.onednn_bfloat16_supported(),
+            not runtime.onednn_bfloat16_supported(),
             reason="this CPU has no oneDNN bfloat16 convolutions (needs AVX-512 BW/VL/DQ or AVX-NE-CONVERT)",
         ),
     ),
@@ -109,11 +111,13 @@ def test_reward_precision_option(precision):
     assert rewards.shape == (100,) and rewards.dtype == torch.float64 and torch.isfinite(rewards).all()
 
 
+@pytest.mark.parametrize("grouped", [True, False], ids=["amx", "no-amx"])
 @pytest.mark.parametrize("native", [True, False])
-def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monkeypatch, native):
+def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monkeypatch, native, grouped):
     """Both branches of the capability check, on any CPU: with native oneDNN bfloat16 the reward pass's
     convolutions take the fused call, without it the unfused pair (which runs everywhere); float32 takes
-    the fused call either way (per member). The result is the same convolution."""
+    the fused call either way (per member). bfloat16 runs the members' grouped convolutions on AMX, one
+    convolution per member elsewhere. The result is the same convolution."""
     calls = []
 
     def fused(h, weight, bias, padding, groups):  # stands in for the oneDNN call this CPU may refuse
@@ -124,15 +128,42 @@ def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monke
     monkeypatch.setattr(nets, "_FUSED_CONV", True)
     monkeypatch.setattr(nets, "_FUSED_CONV_BFLOAT16", native)
     monkeypatch.setattr(nets, "_fused_conv_leaky_relu", fused)
+    monkeypatch.setattr(nets, "_GROUPED_BFLOAT16_REWARD", grouped)
     assert nets.fused_conv_supported(torch.bfloat16) is native
     assert nets.fused_conv_supported(torch.float32)
     ensemble = DiscriminatorEnsemble(DiscriminatorConfig(reward_precision="bfloat16"), 4, 30, seed=1)
     x = torch.randn(64, 30, 4)
     rewards16 = ensemble.reward(x)
-    assert calls == ([torch.bfloat16] * 2 if native else [])
+    calls_per_layer = 1 if grouped else ensemble.num_members
+    assert calls == ([torch.bfloat16] * 2 * calls_per_layer if native else [])
     calls.clear()
     ensemble.config = dataclasses.replace(ensemble.config, reward_precision="float32")
     rewards32 = ensemble.reward(x)
     # float32 runs member by member: one fused call per layer and member
     assert calls == [torch.float32] * 2 * ensemble.num_members
     assert torch.corrcoef(torch.stack((rewards32, rewards16)))[0, 1] > 0.999
+
+
+@pytest.mark.parametrize(
+    ("onednn", "amx", "avx512_bf16", "units"),
+    [
+        (True, True, True, "amx"),
+        (True, False, True, "avx512_bf16"),
+        (True, False, False, None),  # AVX-512 without its bfloat16 instructions: emulated
+        (False, True, True, None),  # oneDNN capped below them, e.g. ONEDNN_MAX_CPU_ISA=AVX2
+    ],
+)
+def test_auto_precision_follows_the_cpus_bfloat16_units(monkeypatch, onednn, amx, avx512_bf16, units):
+    """Every branch of the capability check, on any CPU (torch reads the real CPU's flags): ``auto``
+    is bfloat16 with AMX or AVX-512 bfloat16 dot products, for the reward pass and training alike."""
+    monkeypatch.setattr(runtime, "onednn_bfloat16_supported", lambda: onednn)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16, raising=False)
+    assert runtime.native_bfloat16_units() == units
+    cpu = torch.device("cpu")
+    expected = torch.bfloat16 if units else torch.float32
+    assert resolve_precision("auto", cpu) == expected
+    assert resolve_precision("auto", cpu, "training_precision") == expected
+    assert resolve_precision("auto", torch.device("cuda")) == torch.float32
+    assert resolve_precision("float32", cpu) == torch.float32
+    assert resolve_precision("bfloat16", cpu) == torch.bfloat16

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from vigor.runtime import native_bfloat16_units
+
 # Small but complete runs: every phase of Algorithm 1 runs, with fewer samples and contexts.
 SMALL = [
     "--set",
@@ -58,7 +60,9 @@ def test_run_directory_contract_and_same_seed_same_metrics(tmp_path, threads):
             "--threads", threads, *SMALL, cwd=tmp_path,
         )  # fmt: skip
         assert result.returncode == 0, result.stderr
-    assert json.loads((tmp_path / "a" / "summary.json").read_text())["threads"] == int(threads)
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["threads"] == int(threads)
+    assert summary["bfloat16_units"] == native_bfloat16_units()
     assert rows_without_wall_time(tmp_path / "a" / "metrics.csv") == rows_without_wall_time(
         tmp_path / "b" / "metrics.csv"
     )

@@ -1,5 +1,5 @@
 """Process settings and small run utilities: torch's thread count, a malloc that keeps memory, no subnormal
-floats while training, seeding, and the per-phase timer of an iteration.
+floats while training, the CPU's bfloat16 units, seeding, and the per-phase timer of an iteration.
 
 glibc returns every freed block above 128 KiB to the operating system and maps it anew on the next
 allocation, so each iteration's large temporaries (30,720 x 30 descriptors, 60 x 512 x 351 surrogate
@@ -39,6 +39,31 @@ def keep_freed_memory() -> bool:
         return False
     settings = ((_M_MMAP_THRESHOLD, 32 * 2**20), (_M_TRIM_THRESHOLD, 2**30), (_M_TOP_PAD, 256 * 2**20))
     return all(mallopt(option, value) == 1 for option, value in settings)
+
+
+def onednn_bfloat16_supported() -> bool:
+    """Whether oneDNN runs bfloat16 convolutions on this CPU: it needs AVX-512 (BW, VL, DQ) or
+    AVX-NE-CONVERT, which AVX2-only CPUs (most laptops, many cluster nodes) lack. oneDNN reads this from
+    the CPU's own feature flags, lowered only by its ISA cap (``ONEDNN_MAX_CPU_ISA``)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def native_bfloat16_units() -> str | None:
+    """The CPU's bfloat16 matrix units that oneDNN can use: ``"amx"`` (AMX tiles: Sapphire Rapids and
+    later Xeons), ``"avx512_bf16"`` (AVX-512 bfloat16 dot products without AMX: Zen 4 and later, Cooper
+    Lake) or ``None`` (bfloat16 only emulated, or oneDNN capped below them, e.g. by
+    ``ONEDNN_MAX_CPU_ISA=AVX2``). Decides what ``reward_precision: auto`` means (BENCHMARKS.md measures
+    both kinds)."""
+    if not onednn_bfloat16_supported():
+        return None
+    if getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)():
+        return "amx"
+    if getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)():
+        return "avx512_bf16"
+    return None
 
 
 def configure_threads(requested: int | None = None) -> int:

@@ -33,8 +33,8 @@ class DiscriminatorConfig(Section):
     validation_split: Annotated[float, Range(0.0, 0.9)] = 0.1
     #: samples per chunk when the ensemble scores policy samples (speed only, results unchanged)
     chunk_size: Annotated[int, Range(1, 1_000_000)] = 512
-    #: precision of the reward pass over all policy samples: ``auto`` (bfloat16 on CPUs with AMX, else
-    #: float32), ``float32`` or ``bfloat16``
+    #: precision of the reward pass over all policy samples: ``auto`` (bfloat16 on CPUs with AMX or
+    #: AVX-512 bfloat16, else float32), ``float32`` or ``bfloat16``
     reward_precision: Precision = "auto"
     #: precision of the training passes, same choices: ``bfloat16`` is mixed precision (float32 weights,
     #: Adam and loss; bfloat16 convolutions via autocast), worth it for the large Box Pusher networks

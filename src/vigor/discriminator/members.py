@@ -29,6 +29,7 @@ from vigor.discriminator.dropout import DropoutMasks
 from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.errors import UserError
 from vigor.optim import Adam, EarlyStopping, broadcast_members
+from vigor.runtime import native_bfloat16_units
 
 
 # -------------------------------------------------------------------------------------------- helpers
@@ -60,16 +61,17 @@ def seeded_generator(seed: int, *stream: int) -> torch.Generator:
 
 def resolve_precision(precision: str, device: torch.device, option: str = "reward_precision") -> torch.dtype:
     """The dtype of a precision setting (``reward_precision``, ``training_precision``): ``float32``,
-    ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX), where it makes
-    the reward pass several times faster; float32 elsewhere (emulated bfloat16 is slow). ``option`` names
-    the setting in the error message."""
+    ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX, or AVX-512's
+    bfloat16 dot products: :func:`~vigor.runtime.native_bfloat16_units`), where it makes the
+    reward pass and the training steps of the larger networks 1.2-6x faster (BENCHMARKS.md); float32
+    elsewhere (emulated bfloat16 is slow). ``option`` names the setting in the error message."""
     if precision == "float32":
         return torch.float32
     if precision == "bfloat16":
         return torch.bfloat16
     if precision != "auto":
         raise UserError(f"--set discriminator.{option}={precision!r}: choose auto, float32 or bfloat16")
-    native = device.type == "cpu" and getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)()
+    native = device.type == "cpu" and native_bfloat16_units() is not None
     return torch.bfloat16 if native else torch.float32
 
 

@@ -41,6 +41,7 @@ from torch import nn
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.dropout import DropoutMasks
 from vigor.errors import UserError
+from vigor.runtime import native_bfloat16_units, onednn_bfloat16_supported
 
 ARCHITECTURES = ("cnn", "mlp", "lstm")
 NEGATIVE_SLOPE = 0.01  #: LeakyReLU slope of every hidden layer (as the original)
@@ -69,18 +70,11 @@ def _fused_conv_available() -> bool:
         return False
 
 
-def onednn_bfloat16_supported() -> bool:
-    """Whether oneDNN runs bfloat16 convolutions on this CPU: it needs AVX-512 (BW, VL, DQ) or
-    AVX-NE-CONVERT, which AVX2-only CPUs (most laptops, many cluster nodes) lack. torch reads this from
-    the CPU's own feature flags (cpuinfo); no environment variable changes it."""
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
-
-
 _FUSED_CONV = _fused_conv_available()
 _FUSED_CONV_BFLOAT16 = _FUSED_CONV and onednn_bfloat16_supported()
+#: the reward pass runs the members' grouped convolutions only in bfloat16 on AMX, where that was measured
+#: fastest; everywhere else member by member (:meth:`EnsembleDiscriminator._member_by_member_mean_logits`)
+_GROUPED_BFLOAT16_REWARD = native_bfloat16_units() == "amx"
 
 
 def fused_conv_supported(dtype: torch.dtype) -> bool:
@@ -377,7 +371,7 @@ class EnsembleDiscriminator(nn.Module):
             ]
             return torch.cat(chunks) if chunks else descriptors.new_zeros(0, dtype=torch.float64)
         x = self._inputs(descriptors)
-        if x.dtype == torch.float32:
+        if x.dtype != torch.bfloat16 or not _GROUPED_BFLOAT16_REWARD:
             return self._member_by_member_mean_logits(x, chunk_size)
         E, C, k = self.head_weight.shape
         block = self._head_block()
@@ -406,16 +400,18 @@ class EnsembleDiscriminator(nn.Module):
         The summed trajectory logit of member ``e`` is then ``h_e.view(B, T*C) @ V[e] + T * head_bias[e]``:
         one matrix-vector product instead of the head convolution and the sum over steps."""
         E, C, _ = self.head_weight.shape
-        inside = self._taps_inside(T).to(self.head_weight.dtype)
-        return torch.einsum("sj,ecj->esc", inside, self.head_weight).reshape(E, T * C)
+        # in float32 whatever the network's dtype: the taps' sums are not rounded to bfloat16
+        inside = self._taps_inside(T).float()
+        return torch.einsum("sj,ecj->esc", inside, self.head_weight.float()).reshape(E, T * C)
 
     def _member_by_member_mean_logits(self, x: torch.Tensor, chunk_size: int) -> torch.Tensor:
-        """:meth:`mean_trajectory_logits` of the CNN / MLP in float32: every member's layers run as
-        ordinary (ungrouped) convolutions on that member's own contiguous activations, and the head as
-        one matrix-vector product (:meth:`_step_summed_head`). On AVX2 CPUs oneDNN's float32 kernels run
-        a 32-channel convolution at about the core's matrix-product rate, but the grouped convolution of
-        all members at less than half of it (BENCHMARKS.md), so ``E`` small convolutions beat one
-        grouped one. The bfloat16 route (AMX) keeps the grouped, fused convolutions.
+        """:meth:`mean_trajectory_logits` of the CNN / MLP: every member's layers run as ordinary
+        (ungrouped) convolutions on that member's own contiguous activations, and the head as one float32
+        matrix-vector product (:meth:`_step_summed_head`). On AVX2 CPUs oneDNN's float32 kernels run a
+        32-channel convolution at about the core's matrix-product rate, but the grouped convolution of
+        all members at less than half of it, and with AVX-512 bfloat16 dot products (no AMX) the members'
+        own bfloat16 convolutions beat the grouped ones too (BENCHMARKS.md), so ``E`` small convolutions
+        beat one grouped one. Only bfloat16 on AMX keeps the grouped, fused convolutions.
 
         ``x``: ``[N, T, F+1]`` inputs with the timestamp. Returns ``[N]`` float64.
         """
@@ -452,7 +448,7 @@ class EnsembleDiscriminator(nn.Module):
                     if norm is not None:
                         h = F.batch_norm(h, *norm, False, BN_MOMENTUM, BN_EPS)
                 # channels-last [B, C, 1, T] is [B, T*C] in memory
-                out.addmv_(h.permute(0, 2, 3, 1).reshape(h.shape[0], -1), head[e])
+                out.addmv_(h.permute(0, 2, 3, 1).reshape(h.shape[0], -1).float(), head[e])
         return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:

@@ -41,7 +41,13 @@ from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits,
 from vigor.plots import plot_learning_curves, plot_policy_paths
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
-from vigor.runtime import PhaseTimer, peak_resident_bytes, stop_at_safe_points, stop_requested
+from vigor.runtime import (
+    PhaseTimer,
+    native_bfloat16_units,
+    peak_resident_bytes,
+    stop_at_safe_points,
+    stop_requested,
+)
 from vigor.tasks import task_spec
 from vigor.tasks.base import Task
 
@@ -464,6 +470,7 @@ def build_summary(
         # what the wall time and the numbers depend on (docs/decisions.md: threads and CPU classes)
         summary["threads"] = torch.get_num_threads()
         summary["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+        summary["bfloat16_units"] = native_bfloat16_units()  # what a precision of ``auto`` resolved by
     for split, evaluation in splits.items():
         summary[split] = split_summary(task, evaluation)
     summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)

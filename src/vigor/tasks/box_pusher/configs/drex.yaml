@@ -31,7 +31,7 @@ discriminator:
   patience: 50
   warmup: 10
   validation_split: 0.1
-  training_precision: auto  # bfloat16 mixed precision on AMX CPUs (BENCHMARKS.md)
+  training_precision: auto  # bfloat16 mixed precision on CPUs with AMX or AVX-512 bfloat16 (BENCHMARKS.md)
 evaluation:
   samples_per_component: 5  # paper Table 1; every sample is simulated
   every: 10

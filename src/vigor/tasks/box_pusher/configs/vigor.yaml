@@ -26,7 +26,7 @@ discriminator:
   patience: 5
   warmup: 4
   validation_split: 0.1
-  training_precision: auto  # bfloat16 mixed precision on AMX CPUs (speed: BENCHMARKS.md)
+  training_precision: auto  # bfloat16 mixed precision on CPUs with AMX or AVX-512 bfloat16 (speed: BENCHMARKS.md)
 evaluation:
   samples_per_component: 5  # paper Table 1; every sample is simulated (~50 episodes/s per core)
   every: 10

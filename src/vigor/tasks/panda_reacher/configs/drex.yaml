@@ -29,7 +29,7 @@ discriminator:
   patience: 50
   warmup: 10
   validation_split: 0.1
-  training_precision: auto  # bfloat16 mixed precision on AMX CPUs: 7.1 s per epoch, float32 13.3 s (BENCHMARKS.md)
+  training_precision: auto  # bfloat16 mixed precision on CPUs with AMX or AVX-512 bfloat16 (AMX: 7.1 s per epoch, float32 13.3 s; BENCHMARKS.md)
 evaluation:
   samples_per_component: 100
   every: 1
