@@ -31,17 +31,21 @@ class DropoutMasks:
     def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
         """A float mask shaped and laid out (strides) like ``like``: 0 with probability ``p``, else
         ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
-        mask = torch.empty_like(like)  # keeps the channels-last layout (a mixed-layout product is slow)
         if self.device.type != "cpu":
-            mask.uniform_(generator=self._torch).lt_(1.0 - p)
+            mask = torch.empty_like(like)  # keeps the layout (a mixed-layout product is slow)
+            return mask.uniform_(generator=self._torch).lt_(1.0 - p).mul_(1.0 / (1.0 - p))
+        n = like.numel()
+        threshold = min(round((1.0 - p) * 2**32), 2**32)
+        raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
+        # scaled in numpy, straight to float32 (torch's bool/uint8 -> float copy costs more than the draw)
+        mask = torch.from_numpy(np.multiply(raw < threshold, np.float32(1.0 / (1.0 - p)), dtype=np.float32))
+        # the mask is i.i.d., so its storage in memory order can take a channels-last ``like``'s strides
+        # as it is (a mixed-layout product is slow)
+        if like.dim() == 4 and like.is_contiguous(memory_format=torch.channels_last):
+            mask = mask.as_strided(like.shape, like.stride())
         else:
-            n = like.numel()
-            threshold = min(round((1.0 - p) * 2**32), 2**32)
-            raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
-            # the mask is i.i.d., so filling the storage in memory order is as good as any order; copied
-            # from uint8 because torch's bool -> float copy is slower
-            mask.as_strided((n,), (1,)).copy_(torch.from_numpy((raw < threshold).view(np.uint8)))
-        return mask.mul_(1.0 / (1.0 - p))
+            mask = mask.view(like.shape)
+        return mask if like.dtype == torch.float32 else mask.to(like.dtype)
 
     def get_state(self) -> dict:
         """The generator state, as plain Python values and tensors (loadable with ``weights_only=True``)."""
