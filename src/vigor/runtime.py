@@ -55,8 +55,8 @@ def native_bfloat16_units() -> str | None:
     """The CPU's bfloat16 matrix units that oneDNN can use: ``"amx"`` (AMX tiles: Sapphire Rapids and
     later Xeons), ``"avx512_bf16"`` (AVX-512 bfloat16 dot products without AMX: Zen 4 and later, Cooper
     Lake) or ``None`` (bfloat16 only emulated, or oneDNN capped below them, e.g. by
-    ``ONEDNN_MAX_CPU_ISA=AVX2``). Decides what ``reward_precision: auto`` means (BENCHMARKS.md measures
-    both kinds)."""
+    ``ONEDNN_MAX_CPU_ISA=AVX2``). The ``auto`` precisions of the discriminators follow it (BENCHMARKS.md
+    measures both kinds)."""
     if not onednn_bfloat16_supported():
         return None
     if getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)():

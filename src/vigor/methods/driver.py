@@ -470,7 +470,7 @@ def build_summary(
         # what the wall time and the numbers depend on (docs/decisions.md: threads and CPU classes)
         summary["threads"] = torch.get_num_threads()
         summary["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
-        summary["bfloat16_units"] = native_bfloat16_units()  # what a precision of ``auto`` resolved by
+        summary["bfloat16_units"] = native_bfloat16_units()  # which the ``auto`` precisions follow
     for split, evaluation in splits.items():
         summary[split] = split_summary(task, evaluation)
     summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
