@@ -1,5 +1,5 @@
 """Shared fixtures: one torch thread, the location of the shared human data (tests skip without it), and a
-command run with its peak memory measured."""
+command run with its peak memory measured; the fuzz counts of pytest-xdist's workers summed for the report."""
 
 from __future__ import annotations
 
@@ -64,6 +64,18 @@ _FUZZ_COUNTS: dict[str, int] = {}
 def fuzz_counts() -> dict[str, int]:
     """Cases generated per fuzz target (reported at the end of the session)."""
     return _FUZZ_COUNTS
+
+
+def pytest_sessionfinish(session) -> None:
+    """An xdist worker hands its fuzz counts to the controller, which reports them."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["fuzz_counts"] = dict(_FUZZ_COUNTS)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:
+    for name, count in getattr(node, "workeroutput", {}).get("fuzz_counts", {}).items():
+        _FUZZ_COUNTS[name] = _FUZZ_COUNTS.get(name, 0) + count
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
