@@ -259,6 +259,11 @@ DAMAGED = {
     ),
     "a NaN success rate": ("summary.json", json.dumps(SUMMARY).replace("0.5", "NaN", 1)),
     "a null success rate": ("summary.json", json.dumps({**SUMMARY, "test": {**SPLIT, "success_rate": None}})),
+    "a list success rate": ("summary.json", json.dumps({**SUMMARY, "test": {**SPLIT, "success_rate": []}})),
+    "a success rate of a list of numbers": (
+        "summary.json",
+        json.dumps({**SUMMARY, "train": {**SPLIT, "success_rate": [0.5, 0.5]}}),
+    ),
     "no per-component rates": ("summary.json", json.dumps({**SUMMARY, "train": {"success_rate": 0.5}})),
     "a text per-component rate": (
         "summary.json",

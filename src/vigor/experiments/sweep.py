@@ -163,8 +163,9 @@ def inspect_run(root: Path, run: SweepRun, detail: bool = False) -> RunReport:
 def read_result(run: SweepRun) -> tuple[dict[str, Any], str]:
     """``(summary, "")`` of a run's ``summary.json``, or ``({}, problem)`` when it holds no run's results:
     the file unreadable or no JSON mapping (:meth:`RunDirectory.read_summary`), a split of
-    :data:`SUMMARY_SPLITS` or a metric of :data:`SUMMARY_METRICS` missing, or a metric neither a finite
-    number nor a list of them (a ``null`` is one only where the file lists it under ``non_finite``)."""
+    :data:`SUMMARY_SPLITS` or a metric of :data:`SUMMARY_METRICS` missing, the success rate no number, or a
+    metric neither a finite number nor a list of them (a ``null`` is one only where the file lists it under
+    ``non_finite``)."""
     file = run.directory / "summary.json"
     try:
         summary = RunDirectory(run.directory).read_summary()
@@ -182,6 +183,8 @@ def read_result(run: SweepRun) -> tuple[dict[str, Any], str]:
             return {}, f"{file}: damaged (no {split} split with {' and '.join(SUMMARY_METRICS)})"
         if not isinstance(metrics["success_rate_per_component"], list):
             return {}, f"{file}: damaged ({split}.success_rate_per_component is no list)"
+        if isinstance(metrics["success_rate"], list):  # the one rate; a list would pass the loop below
+            return {}, f"{file}: damaged ({split}.success_rate is a list, not a number)"
         for key, value in metrics.items():
             items = value if isinstance(value, list) else [value]
             for index, item in enumerate(items):
