@@ -1,5 +1,6 @@
-"""Process settings and small run utilities: torch's thread count, a malloc that keeps memory, no subnormal
-floats while training, the CPU's bfloat16 units, seeding, and the per-phase timer of an iteration.
+"""Process settings and small run utilities: torch's thread count, independent work spread over the threads,
+a malloc that keeps memory, no subnormal floats while training, the CPU's bfloat16 units, seeding, and the
+per-phase timer of an iteration.
 
 glibc returns every freed block above 128 KiB to the operating system and maps it anew on the next
 allocation, so each iteration's large temporaries (30,720 x 30 descriptors, 60 x 512 x 351 surrogate
@@ -16,9 +17,12 @@ import os
 import resource
 import signal
 import sys
+import threading
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 import torch
 
@@ -73,6 +77,74 @@ def configure_threads(requested: int | None = None) -> int:
     return threads
 
 
+T = TypeVar("T")
+#: per thread: whether :func:`flush_denormals` is on (torch has no getter for the flag)
+_thread_state = threading.local()
+#: the workers of :func:`run_concurrently`, by count (made once; their threads idle between calls)
+_pools: dict[int, ThreadPoolExecutor] = {}
+_pools_lock = threading.Lock()
+
+
+def _forget_pools() -> None:
+    """A forked child has the pools (and maybe a held lock) but not their threads: it makes its own."""
+    global _pools_lock
+    _pools.clear()
+    _pools_lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pools)
+
+
+def _single_threaded() -> None:
+    """A worker's setup: one intra-op thread. A thread takes torch's default count on its first parallel
+    operator or count query (which would undo an earlier setting), so that happens first."""
+    torch.get_num_threads()
+    torch.set_num_threads(1)
+
+
+def _worker_pool(size: int) -> ThreadPoolExecutor:
+    """``size`` started worker threads with one intra-op thread each.
+
+    ``torch.set_num_threads`` sets the calling thread's OpenMP and MKL counts, and also the default that
+    threads started later take; so every worker sets its own count to 1 while the caller waits for all of
+    them, and the caller then sets the default back to its own count.
+    """
+    with _pools_lock:
+        if size not in _pools:
+            threads = torch.get_num_threads()
+            pool = ThreadPoolExecutor(size, "vigor-worker", initializer=_single_threaded)
+            started = threading.Barrier(size + 1)
+            for _ in range(size):
+                pool.submit(started.wait)
+            started.wait()
+            torch.set_num_threads(threads)
+            _pools[size] = pool
+        return _pools[size]
+
+
+def run_concurrently(tasks: Sequence[Callable[[], T]]) -> list[T]:
+    """``[task() for task in tasks]``, the tasks spread over ``torch.get_num_threads()`` worker threads that
+    run every operator on one thread (in order on the calling thread when it has one thread).
+
+    For many independent pieces of similar size, such as the chunks of a reward pass, this beats torch's
+    intra-op threads, which split every operator and join after it (BENCHMARKS.md, "Threads"), and each
+    piece's result is the same whatever the thread count. The tasks run concurrently, so each must only
+    write what no other task reads or writes. The caller's grad mode and subnormal flushing (both per
+    thread) carry over. (Small training steps gain nothing from it: the workers wait for each other's
+    Python between their operators.)
+    """
+    threads = min(torch.get_num_threads(), len(tasks))
+    if threads <= 1:
+        return [task() for task in tasks]
+    grad, flush = torch.is_grad_enabled(), getattr(_thread_state, "flushing", False)
+
+    def run(task: Callable[[], T]) -> T:
+        with torch.set_grad_enabled(grad), flush_denormals() if flush else contextlib.nullcontext():
+            return task()
+
+    return list(_worker_pool(threads).map(run, tasks))
+
+
 @contextlib.contextmanager
 def flush_denormals() -> Iterator[None]:
     """Flush subnormal floats to zero while the block runs (on this thread; torch's default afterwards).
@@ -83,10 +155,13 @@ def flush_denormals() -> Iterator[None]:
     set around the training loops only (never around the MuJoCo rollouts of other threads).
     """
     flushing = torch.set_flush_denormal(True)
+    outer = getattr(_thread_state, "flushing", False)
+    _thread_state.flushing = flushing
     try:
         yield
     finally:
-        if flushing:
+        _thread_state.flushing = outer
+        if flushing and not outer:
             torch.set_flush_denormal(False)
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -41,7 +42,7 @@ from torch import nn
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.dropout import DropoutMasks
 from vigor.errors import UserError
-from vigor.runtime import native_bfloat16_units, onednn_bfloat16_supported
+from vigor.runtime import native_bfloat16_units, onednn_bfloat16_supported, run_concurrently
 
 ARCHITECTURES = ("cnn", "mlp", "lstm")
 NEGATIVE_SLOPE = 0.01  #: LeakyReLU slope of every hidden layer (as the original)
@@ -405,7 +406,8 @@ class EnsembleDiscriminator(nn.Module):
         return torch.einsum("sj,ecj->esc", inside, self.head_weight.float()).reshape(E, T * C)
 
     def _member_by_member_mean_logits(self, x: torch.Tensor, chunk_size: int) -> torch.Tensor:
-        """:meth:`mean_trajectory_logits` of the CNN / MLP: every member's layers run as ordinary
+        """:meth:`mean_trajectory_logits` of the CNN / MLP, the chunks spread over the threads
+        (:func:`~vigor.runtime.run_concurrently`): every member's layers run as ordinary
         (ungrouped) convolutions on that member's own contiguous activations, and the head as one float32
         matrix-vector product (:meth:`_step_summed_head`). On AVX2 CPUs oneDNN's float32 kernels run a
         32-channel convolution at about the core's matrix-product rate, but the grouped convolution of
@@ -436,7 +438,8 @@ class EnsembleDiscriminator(nn.Module):
                 members.append((weight[e].unsqueeze(2), bias[e], norm))
             layers.append(members)
         total = torch.zeros(N, dtype=torch.float32, device=x.device)
-        for i in range(0, N, chunk_size):
+
+        def chunk(i: int) -> None:
             # [B, T, F+1] contiguous is [B, F+1, 1, T] channels-last (a view)
             inputs = x[i : i + chunk_size].unsqueeze(1).permute(0, 3, 1, 2)
             out = total[i : i + inputs.shape[0]]
@@ -449,6 +452,16 @@ class EnsembleDiscriminator(nn.Module):
                         h = F.batch_norm(h, *norm, False, BN_MOMENTUM, BN_EPS)
                 # channels-last [B, C, 1, T] is [B, T*C] in memory
                 out.addmv_(h.permute(0, 2, 3, 1).reshape(h.shape[0], -1).float(), head[e])
+
+        # each chunk writes its own part of the total; on the CPU one chunk per worker thread at a time,
+        # each single-threaded: the planar pass is 16-26 % faster than with torch's two intra-op threads
+        # (BENCHMARKS.md, "Threads"), and the reward does not depend on the thread count
+        chunks = [partial(chunk, i) for i in range(0, N, chunk_size)]
+        if x.device.type == "cpu":
+            run_concurrently(chunks)
+        else:
+            for run in chunks:
+                run()
         return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:

@@ -1,0 +1,96 @@
+"""One run on several threads: the reward pass spreads its chunks over worker threads
+(:func:`vigor.runtime.run_concurrently`), with the result of one thread."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from functools import partial
+
+import pytest
+import torch
+
+from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.training import DiscriminatorEnsemble
+from vigor.runtime import flush_denormals, run_concurrently
+
+T, F_ = 30, 4
+
+
+@pytest.fixture
+def use_threads():
+    """Sets torch's thread count inside a test; one thread again afterwards (the suite's setting)."""
+    yield torch.set_num_threads
+    torch.set_num_threads(1)
+
+
+def _data(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    expert = torch.randn(30, T, F_, generator=g)
+    learner = torch.randn(5, 36, T, F_, generator=g) + 0.5
+    return expert, learner, torch.randn(700, T, F_, generator=g)
+
+
+def _ensemble(**changes) -> DiscriminatorEnsemble:
+    config = dataclasses.replace(DiscriminatorConfig(), chunk_size=128, **changes)
+    return DiscriminatorEnsemble(config, F_, T, seed=3, device="cpu")
+
+
+# -------------------------------------------------------------------------------------------- helper
+def _describe(i: int) -> tuple[int, int, str, bool]:
+    return i, torch.get_num_threads(), threading.current_thread().name, torch.is_grad_enabled()
+
+
+def test_tasks_run_in_order_one_operator_thread_each_with_the_callers_grad_mode(use_threads):
+    use_threads(2)
+    with torch.no_grad():
+        results = run_concurrently([partial(_describe, i) for i in range(7)])
+    assert [r[0] for r in results] == list(range(7))
+    assert all(r[1] == 1 and r[2].startswith("vigor-worker") and not r[3] for r in results), results
+    assert torch.get_num_threads() == 2  # the caller keeps its count
+    # a thread started later takes the caller's count as its default, not the workers' single thread
+    later: list[int] = []
+    thread = threading.Thread(target=lambda: later.append(torch.get_num_threads()))
+    thread.start()
+    thread.join()
+    assert later == [2]
+    use_threads(1)
+    caller = threading.current_thread().name
+    assert [r[2] for r in run_concurrently([partial(_describe, i) for i in range(3)])] == [caller] * 3
+
+
+def test_workers_flush_subnormals_when_the_caller_does(use_threads):
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush subnormal floats (no SSE3)")
+    use_threads(2)
+    subnormal = torch.tensor([1e-39])
+
+    def scaled() -> float:
+        return float(subnormal * 1.0)
+
+    assert run_concurrently([scaled, scaled]) == [pytest.approx(1e-39, rel=1e-3)] * 2
+    with flush_denormals():
+        assert run_concurrently([scaled, scaled]) == [0.0, 0.0]
+    assert run_concurrently([scaled, scaled]) == [pytest.approx(1e-39, rel=1e-3)] * 2
+
+
+# -------------------------------------------------------------------------------------------- reward
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"architecture": "mlp", "batch_norm": True}, {"layers": 3, "channels": 64, "kernel_size": 7}],
+    ids=["planar-cnn", "mlp-batch-norm", "panda-cnn"],
+)
+def test_the_reward_pass_is_the_same_on_any_thread_count(use_threads, changes):
+    """The chunks run concurrently, each on one thread: the reward of a trained ensemble is bit for bit the
+    one-thread reward (a chunk size that does not divide the samples leaves a short last chunk)."""
+    expert, learner, series = _data()
+    ensemble = _ensemble(max_epochs=3, **changes)
+    ensemble.fit(expert, learner)
+    rewards = []
+    for threads in (1, 2, 3):
+        use_threads(threads)
+        rewards.append(ensemble.reward(series))
+    assert rewards[0].shape == (700,) and rewards[0].dtype == torch.float64
+    assert all(torch.equal(reward, rewards[0]) for reward in rewards[1:])
+    stepwise = ensemble.stepwise_logits(series).sum(-1).mean(0)  # the plain forward pass, one thread
+    torch.testing.assert_close(rewards[0], stepwise, rtol=1e-5, atol=1e-4)
