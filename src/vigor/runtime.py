@@ -130,8 +130,8 @@ def run_concurrently(tasks: Sequence[Callable[[], T]]) -> list[T]:
     intra-op threads, which split every operator and join after it (BENCHMARKS.md, "Threads"), and each
     piece's result is the same whatever the thread count. The tasks run concurrently, so each must only
     write what no other task reads or writes. The caller's grad mode and subnormal flushing (both per
-    thread) carry over. (Small training steps gain nothing from it: the workers wait for each other's
-    Python between their operators.)
+    thread) carry over. (The discriminators' small training steps, split into member groups this way,
+    gained nothing: BENCHMARKS.md.)
     """
     threads = min(torch.get_num_threads(), len(tasks))
     if threads <= 1:

@@ -454,8 +454,8 @@ class EnsembleDiscriminator(nn.Module):
                 out.addmv_(h.permute(0, 2, 3, 1).reshape(h.shape[0], -1).float(), head[e])
 
         # each chunk writes its own part of the total; on the CPU one chunk per worker thread at a time,
-        # each single-threaded: the planar pass is 16-26 % faster than with torch's two intra-op threads
-        # (BENCHMARKS.md, "Threads"), and the reward does not depend on the thread count
+        # each single-threaded: with two threads the pass is 28-34 % shorter than on torch's intra-op
+        # threads (BENCHMARKS.md, "Threads"), and the reward does not depend on the thread count
         chunks = [partial(chunk, i) for i in range(0, N, chunk_size)]
         if x.device.type == "cpu":
             run_concurrently(chunks)
