@@ -12,6 +12,8 @@ import torch
 
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.training import DiscriminatorEnsemble
+from vigor.methods import METHODS
+from vigor.runner import prepare, resolve_config
 from vigor.runtime import flush_denormals, run_concurrently
 
 T, F_ = 30, 4
@@ -94,3 +96,16 @@ def test_the_reward_pass_is_the_same_on_any_thread_count(use_threads, changes):
     assert all(torch.equal(reward, rewards[0]) for reward in rewards[1:])
     stepwise = ensemble.stepwise_logits(series).sum(-1).mean(0)  # the plain forward pass, one thread
     torch.testing.assert_close(rewards[0], stepwise, rtol=1e-5, atol=1e-4)
+
+
+def test_vigors_memory_estimate_counts_one_reward_chunk_per_thread(use_threads):
+    """On many threads the chunks in flight outgrow the estimate's activations of a batched pass."""
+    config = resolve_config("planar-reacher", "vigor")
+    task, data = prepare(config)
+    method = METHODS["vigor"](config, task, data)
+    disc = config.discriminator
+    chunk = disc.chunk_size * disc.channels * task.num_steps * 4  # one member's activations of a chunk
+    use_threads(2)
+    few = method.memory_bytes()
+    use_threads(64)
+    assert method.memory_bytes() - few == 3 * 64 * chunk - (disc.layers + 3) * disc.num_discriminators * chunk

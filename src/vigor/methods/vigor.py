@@ -113,11 +113,13 @@ class Vigor(Method):
         # layer plus the input and output and the autograd copies: 5 tensors at 2 layers, measured
         # (benchmarks/memory_estimate.py)
         activations = disc.num_discriminators * disc.chunk_size * disc.channels * task.num_steps * 4
+        # the reward pass holds one chunk per thread, of one member at a time (about 3 such tensors each)
+        concurrent = 3 * torch.get_num_threads() * activations // disc.num_discriminators
         samples = config.evaluation.samples_per_component
         return (
             policy_update_bytes(config, task, len(self.data.contexts))
             + 2 * learner
-            + (disc.layers + 3) * activations
+            + max((disc.layers + 3) * activations, concurrent)
             + evaluation_bytes(task, len(self.data.contexts), config.policy.num_components, samples)
         )
 
