@@ -14,7 +14,7 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.methods import METHODS
 from vigor.runner import prepare, resolve_config
-from vigor.runtime import flush_denormals, run_concurrently
+from vigor.runtime import run_concurrently
 
 T, F_ = 30, 4
 
@@ -59,21 +59,6 @@ def test_tasks_run_in_order_one_operator_thread_each_with_the_callers_grad_mode(
     use_threads(1)
     caller = threading.current_thread().name
     assert [r[2] for r in run_concurrently([partial(_describe, i) for i in range(3)])] == [caller] * 3
-
-
-def test_workers_flush_subnormals_when_the_caller_does(use_threads):
-    if not torch.set_flush_denormal(False):
-        pytest.skip("this CPU cannot flush subnormal floats (no SSE3)")
-    use_threads(2)
-    subnormal = torch.tensor([1e-39])
-
-    def scaled() -> float:
-        return float(subnormal * 1.0)
-
-    assert run_concurrently([scaled, scaled]) == [pytest.approx(1e-39, rel=1e-3)] * 2
-    with flush_denormals():
-        assert run_concurrently([scaled, scaled]) == [0.0, 0.0]
-    assert run_concurrently([scaled, scaled]) == [pytest.approx(1e-39, rel=1e-3)] * 2
 
 
 # -------------------------------------------------------------------------------------------- reward

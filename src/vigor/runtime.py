@@ -78,8 +78,6 @@ def configure_threads(requested: int | None = None) -> int:
 
 
 T = TypeVar("T")
-#: per thread: whether :func:`flush_denormals` is on (torch has no getter for the flag)
-_thread_state = threading.local()
 #: the workers of :func:`run_concurrently`, by count (made once; their threads idle between calls)
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
@@ -129,17 +127,17 @@ def run_concurrently(tasks: Sequence[Callable[[], T]]) -> list[T]:
     For many independent pieces of similar size, such as the chunks of a reward pass, this beats torch's
     intra-op threads, which split every operator and join after it (BENCHMARKS.md, "Threads"), and each
     piece's result is the same whatever the thread count. The tasks run concurrently, so each must only
-    write what no other task reads or writes. The caller's grad mode and subnormal flushing (both per
-    thread) carry over. (The discriminators' small training steps, split into member groups this way,
-    gained nothing: BENCHMARKS.md.)
+    write what no other task reads or writes. The caller's grad mode (per thread) carries over; other
+    per-thread state, such as :func:`flush_denormals`, does not. (The discriminators' small training
+    steps, split into member groups this way, gained nothing: BENCHMARKS.md.)
     """
     threads = min(torch.get_num_threads(), len(tasks))
     if threads <= 1:
         return [task() for task in tasks]
-    grad, flush = torch.is_grad_enabled(), getattr(_thread_state, "flushing", False)
+    grad = torch.is_grad_enabled()
 
     def run(task: Callable[[], T]) -> T:
-        with torch.set_grad_enabled(grad), flush_denormals() if flush else contextlib.nullcontext():
+        with torch.set_grad_enabled(grad):
             return task()
 
     return list(_worker_pool(threads).map(run, tasks))
@@ -155,13 +153,10 @@ def flush_denormals() -> Iterator[None]:
     set around the training loops only (never around the MuJoCo rollouts of other threads).
     """
     flushing = torch.set_flush_denormal(True)
-    outer = getattr(_thread_state, "flushing", False)
-    _thread_state.flushing = flushing
     try:
         yield
     finally:
-        _thread_state.flushing = outer
-        if flushing and not outer:
+        if flushing:
             torch.set_flush_denormal(False)
 
 
