@@ -3,6 +3,7 @@ of an iteration), next to the same core's float32 matrix-product rate.
 
     python benchmarks/reward_pass.py planar-reacher --repeats 5
     OMP_NUM_THREADS=2 python benchmarks/reward_pass.py panda-reacher --samples 11520
+    python benchmarks/reward_pass.py planar-reacher --chunk-size 256
 
 Builds the task's packaged discriminator ensemble (``discriminator`` section of ``TASK/vigor.yaml``) and
 scores ``contexts x components x samples_per_component`` random descriptor series (the cost does not depend
@@ -45,9 +46,13 @@ def main() -> None:
     parser.add_argument("--samples", type=int, help="series to score (default: one iteration's)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16", "auto"])
+    parser.add_argument("--chunk-size", type=int, help="series per chunk (default: the config's)")
     args = parser.parse_args()
     configure_threads()
-    config = resolve_config(args.task, "vigor", None, [f"discriminator.reward_precision={args.precision}"])
+    overrides = [f"discriminator.reward_precision={args.precision}"]
+    if args.chunk_size:
+        overrides.append(f"discriminator.chunk_size={args.chunk_size}")
+    config = resolve_config(args.task, "vigor", None, overrides)
     task = get_task(args.task)
     data, policy, cfg = config.data, config.policy, config.discriminator
     contexts = data.num_train_contexts + data.num_test_contexts
@@ -67,7 +72,8 @@ def main() -> None:
     median = statistics.median(times)
     print(
         f"{args.task}: {N} series x {T} steps, {cfg.num_discriminators} members, {args.precision}, "
-        f"{torch.get_num_threads()} thread(s), {torch.backends.cpu.get_cpu_capability()}\n"
+        f"chunks of {cfg.chunk_size}, {torch.get_num_threads()} thread(s), "
+        f"{torch.backends.cpu.get_cpu_capability()}\n"
         f"  reward pass  median {median:.3f} s (min {min(times):.3f}, max {max(times):.3f}), "
         f"{2 * macs / median / 1e9:.1f} GFLOP/s\n"
         f"  float32 matrix product 2048 x 2048: {matmul_rate():.1f} GFLOP/s"
