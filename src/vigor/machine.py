@@ -47,6 +47,6 @@ def wait_passively() -> None:
     """Make OpenMP's idle threads sleep rather than spin (``OMP_WAIT_POLICY=PASSIVE``) unless the user set a
     policy; it must happen before torch loads OpenMP. With the default policy two runs of two threads each
     on two cores took 5x as long as two runs of one thread (every thread spins on a core another process
-    needs); passive waiting costs a single run 15-20 % of its two-thread gain and keeps two such runs within
-    1.5x of the one-thread pair (BENCHMARKS.md, "Threads")."""
+    needs); passive waiting makes a single two-thread run 15-22 % slower than spinning and keeps two such
+    runs within 1.2-1.6x of the one-thread pair (BENCHMARKS.md, "Threads")."""
     os.environ.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")

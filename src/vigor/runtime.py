@@ -161,7 +161,8 @@ def flush_denormals() -> Iterator[None]:
 
 
 def seed_everything(seed: int) -> torch.Generator:
-    """Seed torch's global generator (network initialisation, dropout) and return a generator for the
+    """Seed torch's global generator (what draws from it: the baselines' network initialisations and
+    shuffles, SB3's policies; the discriminators own their generators) and return a generator for the
     policy samples, seeded with ``seed`` too."""
     torch.manual_seed(seed)
     return torch.Generator().manual_seed(seed)

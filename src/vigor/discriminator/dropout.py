@@ -11,10 +11,11 @@ import torch
 class DropoutMasks:
     """Reproducible element-wise dropout masks from a generator the owner controls.
 
-    ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` costs about 7 ns per element on
-    the CPU (2 ms per mask of a planar training batch, a third of a whole ``fit``). On the CPU the masks
-    therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)`` (about
-    0.5 ns per element, keep probability exact to 2e-10); on CUDA from ``uniform_`` with a CUDA generator.
+    ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` is slow on the CPU: 4.0-4.4 ms per
+    mask of a planar training minibatch on the 2-core Zen 3 EPYC (14-15 ns per element). On the CPU the
+    masks therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)``
+    (0.75-0.81 ms there, 5.4x faster; keep probability exact to 2e-10; ``benchmarks/dropout_masks.py``);
+    on CUDA from ``uniform_`` with a CUDA generator.
 
     Args:
         seed: seeds the generator.

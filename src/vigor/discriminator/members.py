@@ -62,9 +62,10 @@ def seeded_generator(seed: int, *stream: int) -> torch.Generator:
 def resolve_precision(precision: str, device: torch.device, option: str = "reward_precision") -> torch.dtype:
     """The dtype of a precision setting (``reward_precision``, ``training_precision``): ``float32``,
     ``bfloat16``, or ``auto``: bfloat16 on CPUs with native bfloat16 matrix units (AMX, or AVX-512's
-    bfloat16 dot products: :func:`~vigor.runtime.native_bfloat16_units`), where the reward pass runs
-    1.4-2.3x (AVX-512 bfloat16) to several times (AMX) faster than in float32 (BENCHMARKS.md); float32
-    elsewhere (emulated bfloat16 is slow). ``option`` names the setting in the error message."""
+    bfloat16 dot products: :func:`~vigor.runtime.native_bfloat16_units`), where the reward pass ran
+    1.1-2.3x faster than in float32 (AVX-512 bfloat16) and, with AMX and the fused convolutions, 8x
+    (BENCHMARKS.md); float32 elsewhere (emulated bfloat16 is slow). ``option`` names the setting in the
+    error message."""
     if precision == "float32":
         return torch.float32
     if precision == "bfloat16":

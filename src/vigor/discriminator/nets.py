@@ -23,7 +23,11 @@ Batching over members:
   1-output head is one matmul of the ``[B*T, E*C]`` activations (a free view of channels-last) with a
   block-diagonal ``[E*C, E*k]`` matrix of the members' taps, plus ``k`` shifted adds: a grouped
   convolution with one output channel per group is slow on CPU, and a per-member ``bmm`` would need a
-  strided member-major view that oneDNN copies first.
+  strided member-major view that oneDNN copies first. That is the training route. The reward pass
+  (:meth:`EnsembleDiscriminator.mean_trajectory_logits`) keeps the grouped, fused convolutions only for
+  bfloat16 on AMX; everywhere else it runs each member's layers as ordinary convolutions, chunk by chunk
+  on worker threads, with the head summed over the steps beforehand (one matrix-vector product per
+  member), which is faster there (BENCHMARKS.md).
 * ``lstm``: a per-step encoder block (Linear -> LeakyReLU -> [BN] -> [Dropout], run as the 1x1-conv stack
   above), a single-layer LSTM with stacked member weights (a hand-written cell, one ``bmm`` per step,
   identical in its equations and initialisation to ``torch.nn.LSTM``), and a per-step Linear decoder.

@@ -20,13 +20,13 @@ discriminator:
   loss: stepwise
   learning_rate: 3.0e-4
   batch_size: 64
-  # warm-started on 18 experts + 24 fresh negatives a step: 20 epochs (about 13 run) learn per iteration
-  # what 50 did at twice the cost (BENCHMARKS.md); there is no original Box Pusher code to follow
+  # warm-started on 18 experts + 24 fresh negatives a step: 20 epochs (about 14 run) take half the training
+  # time of 50 and learned about as fast (BENCHMARKS.md); there is no original Box Pusher code to follow
   max_epochs: 20
   patience: 5
   warmup: 4
   validation_split: 0.1
   training_precision: auto  # bfloat16 mixed precision on CPUs with AMX or AVX-512 bfloat16 (speed: BENCHMARKS.md)
 evaluation:
-  samples_per_component: 5  # paper Table 1; every sample is simulated (~50 episodes/s per core)
+  samples_per_component: 5  # paper Table 1; every sample is simulated (78.8 episodes/s, one thread of the AMX Xeon: BENCHMARKS.md)
   every: 10
