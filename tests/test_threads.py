@@ -1,5 +1,5 @@
-"""One run on several threads: the reward pass spreads its chunks over worker threads
-(:func:`vigor.runtime.run_concurrently`), with the result of one thread."""
+"""One run on several threads: the reward pass and the quadratic surrogate fit spread their chunks over
+worker threads (:func:`vigor.runtime.run_concurrently`), with the result of one thread."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from functools import partial
 import pytest
 import torch
 
+import vigor.policy.more as more
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.methods import METHODS
+from vigor.policy.more import _SURROGATE_CHUNK, fit_quadratic_surrogate
 from vigor.runner import prepare, resolve_config
 from vigor.runtime import run_concurrently
 
@@ -94,3 +96,44 @@ def test_vigors_memory_estimate_counts_one_reward_chunk_per_thread(use_threads):
     few = method.memory_bytes()
     use_threads(64)
     assert method.memory_bytes() - few == 3 * 64 * chunk - (disc.layers + 3) * disc.num_discriminators * chunk
+
+
+# ----------------------------------------------------------------------------------------- surrogate
+def _surrogate_problem(B: int, S: int = 80, D: int = 5):
+    """Samples of ``B`` components and the rewards of a known concave quadratic."""
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(B, D, generator=g, dtype=torch.float64)
+    covariance = torch.eye(D, dtype=torch.float64) + 0.1 * torch.ones(D, D, dtype=torch.float64)
+    chol = torch.linalg.cholesky(covariance).expand(B, D, D).contiguous()
+    samples = mean[:, None] + torch.randn(B, S, D, generator=g, dtype=torch.float64) @ chol.transpose(1, 2)
+    quadratic = torch.diag_embed(torch.rand(B, D, generator=g, dtype=torch.float64) + 0.5)
+    linear = torch.randn(B, D, generator=g, dtype=torch.float64)
+    rewards = -0.5 * torch.einsum("bsi,bij,bsj->bs", samples, quadratic, samples)
+    rewards = rewards + torch.einsum("bsi,bi->bs", samples, linear)
+    return (samples, rewards, mean, chol), quadratic, linear
+
+
+@pytest.mark.parametrize("components_per_chunk", [_SURROGATE_CHUNK, 3], ids=["count-bound", "byte-bound"])
+def test_the_surrogate_fit_is_the_same_on_any_thread_count(use_threads, monkeypatch, components_per_chunk):
+    """The components' normal equations are solved chunk by chunk on worker threads: bit for bit the
+    one-thread fit, with a short last chunk, whether the chunks are bounded by their count or their
+    bytes; and the fit of a quadratic reward recovers it."""
+    B, S, D = 2 * _SURROGATE_CHUNK + 3, 80, 5
+    features = D * (D + 3) // 2
+    monkeypatch.setattr(more, "_SURROGATE_CHUNK_BYTES", components_per_chunk * features * S * 4)
+    args, quadratic, linear = _surrogate_problem(B, S, D)
+    fits = []
+    for threads in (1, 2, 3):
+        use_threads(threads)
+        fits.append(fit_quadratic_surrogate(*args))
+    for fit in fits[1:]:
+        assert torch.equal(fit.quadratic, fits[0].quadratic) and torch.equal(fit.linear, fits[0].linear)
+        assert torch.equal(fit.ok, fits[0].ok)
+    assert bool(fits[0].ok.all())
+    torch.testing.assert_close(fits[0].quadratic, quadratic, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(fits[0].linear, linear, rtol=1e-3, atol=1e-3)
+    # other chunk sizes batch the same float32 products differently: the same fit up to rounding
+    monkeypatch.setattr(more, "_SURROGATE_CHUNK_BYTES", 1)
+    single = fit_quadratic_surrogate(*args)
+    torch.testing.assert_close(single.quadratic, fits[0].quadratic, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(single.linear, fits[0].linear, rtol=1e-5, atol=1e-6)

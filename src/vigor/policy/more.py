@@ -21,10 +21,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 
 from vigor.policy.gmm import GaussianMixtures
+from vigor.runtime import run_concurrently
 
 #: Status codes of a component update.
 OK, FAILED_SURROGATE, FAILED_DUAL, CONSTANT_REWARD = 0, 1, 2, 3
@@ -46,9 +48,13 @@ class QuadraticSurrogate:
         return -0.5 * (trace + torch.einsum("bi,bij,bj->b", mean, R, mean)) + (r * mean).sum(-1)
 
 
-#: Components whose normal equations are formed at once: bounds the feature matrices' memory (Panda:
-#: 1224 features x 1536 samples, 7.5 MB per component in float32) without costing speed.
+#: At most this many components' normal equations are formed at once (one chunk) ...
 _SURROGATE_CHUNK = 8
+#: ... and a chunk's feature matrix stays within this many bytes (planar: 351 features x 512 samples, 0.7 MB
+#: per component in float32, so chunks of 8; Panda: 1224 x 1536, 7.5 MB, so one component a chunk). The
+#: chunks run concurrently on worker threads, and chunks that stay in the caches ran the Panda's fits 12-20 %
+#: faster on two threads than 8-component chunks on intra-op threads (BENCHMARKS.md, "Threads").
+_SURROGATE_CHUNK_BYTES = 8 * 2**20
 #: The Gram matrix is built from its lower blocks only (it is symmetric and the Cholesky factorisation
 #: reads only the lower triangle): with 6 x 6 blocks that is 21 of 36 block products.
 _GRAM_BLOCKS = 6
@@ -148,10 +154,23 @@ def fit_quadratic_surrogate(
 
     theta = torch.empty(B, rows.numel() + D, dtype=torch.float32, device=samples.device)
     solved = torch.empty(B, dtype=torch.bool, device=samples.device)
-    for first in range(0, B, _SURROGATE_CHUNK):
-        part = slice(first, first + _SURROGATE_CHUNK)
+
+    size = max(1, min(_SURROGATE_CHUNK, _SURROGATE_CHUNK_BYTES // (theta.shape[1] * S * 4)))
+
+    def solve(first: int) -> None:
+        part = slice(first, first + size)
         chunk = white[part].transpose(1, 2).float().contiguous()
         theta[part], solved[part] = _solve_normal_equations(chunk, targets[part], ridge)
+
+    # each chunk writes its own rows; on the CPU the chunks run on worker threads, one operator thread
+    # each, as the reward pass's do (faster than intra-op threads here, and the fit does not depend on the
+    # thread count: BENCHMARKS.md, "Threads")
+    chunks = [partial(solve, first) for first in range(0, B, size)]
+    if samples.device.type == "cpu":
+        run_concurrently(chunks)
+    else:
+        for run in chunks:
+            run()
     theta = theta.to(samples.dtype)
 
     num_quadratic = rows.numel()
