@@ -39,7 +39,7 @@ SURROGATE_SIZES = {"planar": (60, 512, 25), "panda": (60, 1536, 48)}  # componen
 CONCURRENT = nets.run_concurrently
 
 
-def in_order(tasks):
+def in_order(tasks, device=None):
     """The chunks one after the other on the calling thread, each operator on torch's intra-op threads."""
     return [task() for task in tasks]
 

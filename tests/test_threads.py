@@ -58,8 +58,11 @@ def test_tasks_run_in_order_one_operator_thread_each_with_the_callers_grad_mode(
     thread.start()
     thread.join()
     assert later == [2]
-    use_threads(1)
+    # work for a GPU runs in order on the calling thread (tasks that only name the device here)
     caller = threading.current_thread().name
+    on_gpu = run_concurrently([partial(_describe, i) for i in range(3)], torch.device("cuda"))
+    assert [r[2] for r in on_gpu] == [caller] * 3 and [r[1] for r in on_gpu] == [2] * 3
+    use_threads(1)
     assert [r[2] for r in run_concurrently([partial(_describe, i) for i in range(3)])] == [caller] * 3
 
 

@@ -120,9 +120,10 @@ def _worker_pool(size: int) -> ThreadPoolExecutor:
         return _pools[size]
 
 
-def run_concurrently(tasks: Sequence[Callable[[], T]]) -> list[T]:
+def run_concurrently(tasks: Sequence[Callable[[], T]], device: torch.device | None = None) -> list[T]:
     """``[task() for task in tasks]``, the tasks spread over ``torch.get_num_threads()`` worker threads that
-    run every operator on one thread (in order on the calling thread when it has one thread).
+    run every operator on one thread (in order on the calling thread when it has one thread, or when the
+    tasks' ``device`` is not the CPU: spreading GPU work over threads gains nothing).
 
     For many independent pieces of similar size, such as the chunks of a reward pass, this beats torch's
     intra-op threads, which split every operator and join after it (BENCHMARKS.md, "Threads"), and each
@@ -132,7 +133,7 @@ def run_concurrently(tasks: Sequence[Callable[[], T]]) -> list[T]:
     steps, split into member groups this way, gained nothing: BENCHMARKS.md.)
     """
     threads = min(torch.get_num_threads(), len(tasks))
-    if threads <= 1:
+    if threads <= 1 or (device is not None and device.type != "cpu"):
         return [task() for task in tasks]
     grad = torch.is_grad_enabled()
 

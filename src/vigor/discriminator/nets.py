@@ -460,12 +460,7 @@ class EnsembleDiscriminator(nn.Module):
         # each chunk writes its own part of the total; on the CPU one chunk per worker thread at a time,
         # each single-threaded: with two threads the pass is 28-34 % shorter than on torch's intra-op
         # threads (BENCHMARKS.md, "Threads"), and the reward does not depend on the thread count
-        chunks = [partial(chunk, i) for i in range(0, N, chunk_size)]
-        if x.device.type == "cpu":
-            run_concurrently(chunks)
-        else:
-            for run in chunks:
-                run()
+        run_concurrently([partial(chunk, i) for i in range(0, N, chunk_size)], x.device)
         return total.double() + T * self.head_bias.double().mean()
 
     def _lstm_head(self, z: torch.Tensor, T: int) -> torch.Tensor:

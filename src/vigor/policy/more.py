@@ -165,12 +165,7 @@ def fit_quadratic_surrogate(
     # each chunk writes its own rows; on the CPU the chunks run on worker threads, one operator thread
     # each, as the reward pass's do (faster than intra-op threads here, and the fit does not depend on the
     # thread count: BENCHMARKS.md, "Threads")
-    chunks = [partial(solve, first) for first in range(0, B, size)]
-    if samples.device.type == "cpu":
-        run_concurrently(chunks)
-    else:
-        for run in chunks:
-            run()
+    run_concurrently([partial(solve, first) for first in range(0, B, size)], samples.device)
     theta = theta.to(samples.dtype)
 
     num_quadratic = rows.numel()
