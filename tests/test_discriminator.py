@@ -11,7 +11,10 @@ import pytest
 import torch
 from torch import nn
 
+from vigor.discriminator import members as discriminator_members
 from vigor.discriminator.config import DiscriminatorConfig
+from vigor.discriminator.dropout import DropoutMasks, MemberSubsetMasks
+from vigor.discriminator.members import forward_members
 from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.discriminator.training import DiscriminatorEnsemble, interleave_order
 from vigor.errors import UserError
@@ -236,6 +239,77 @@ def test_a_member_trains_in_the_ensemble_exactly_as_alone() -> None:
             torch.testing.assert_close(p[1:2], q, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(ensemble.optimizer.steps[1:2], alone.optimizer.steps)
     assert any(len(set(epochs)) > 1 for epochs in histories), "members should stop at different epochs"
+
+
+@pytest.mark.parametrize("architecture", ["cnn", "mlp", "lstm"])
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_a_subset_of_members_computes_what_the_whole_ensemble_computes(
+    architecture: str, batch_norm: bool
+) -> None:
+    """forward_members (the training pass once some members have stopped) against the whole network in
+    training mode: the same logits, gradients, batch-norm statistics and dropout masks for the members,
+    zero gradients and untouched statistics for the others."""
+    E, B = 5, 9
+    members = torch.tensor([1, 3, 4])
+
+    def network() -> EnsembleDiscriminator:
+        return EnsembleDiscriminator(E, F_, architecture, batch_norm=batch_norm, generators=_generators(E))
+
+    whole, part = network().train(), network().train()
+    x = torch.randn(E, B, T, F_, generator=torch.Generator().manual_seed(1))
+    whole_masks, part_masks = DropoutMasks(7), DropoutMasks(7)
+    expected = whole(x, whole_masks)[members]
+    (expected**2).sum().backward()
+    logits = forward_members(part, x[members], part_masks, members)
+    (logits**2).sum().backward()
+    torch.testing.assert_close(logits, expected, rtol=1e-5, atol=1e-6)
+    others = torch.tensor([0, 2])
+    for (name, p), q in zip(part.named_parameters(), whole.parameters(), strict=True):
+        torch.testing.assert_close(p.grad[members], q.grad[members], rtol=1e-4, atol=1e-6, msg=name)
+        assert torch.equal(p.grad[others], torch.zeros_like(p.grad[others])), name
+    for (name, b), c, b0 in zip(part.named_buffers(), whole.buffers(), network().buffers(), strict=True):
+        torch.testing.assert_close(b[members], c[members], msg=name)
+        assert not torch.equal(b[members], b0[members]), name
+        assert torch.equal(b[others], b0[others]), name
+    # the masks were cut from the whole ensemble's, so both generators drew the same numbers
+    assert whole_masks.get_state() == part_masks.get_state()
+
+
+def test_subset_masks_are_the_whole_ensembles_masks_of_those_members() -> None:
+    E, C, B = 4, 3, 5
+    members = torch.tensor([0, 2])
+    like = torch.empty(B, E * C, 1, T).to(memory_format=torch.channels_last)
+    whole = DropoutMasks(3).mask(like, 0.4)
+    part_like = torch.empty(B, 2 * C, 1, T).to(memory_format=torch.channels_last)
+    part = MemberSubsetMasks(DropoutMasks(3), E, members).mask(part_like, 0.4)
+    assert part.shape == part_like.shape and part.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(part, whole.view(B, E, C, 1, T)[:, members].reshape(B, 2 * C, 1, T))
+
+
+def test_stopped_members_are_not_computed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Once a member stops, the training passes run the active members alone (and the fit's result is
+    the ensemble's: test_a_member_trains_in_the_ensemble_exactly_as_alone)."""
+    sizes: list[int] = []
+
+    def recording(network, descriptors, masks, members):
+        sizes.append(members.numel())
+        assert descriptors.shape[0] == members.numel()
+        return forward_members(network, descriptors, masks, members)
+
+    monkeypatch.setattr(discriminator_members, "forward_members", recording)
+    config = _config(num_discriminators=3, dropout=0.0, batch_size=16, warmup=2, patience=3, max_epochs=40)
+    ensemble = _cpu(config)
+    for seed in range(3):
+        sizes.clear()
+        ensemble.fit(*_easy_data(3, shift=0.3, seed=seed))
+        epochs = ensemble.member_metrics["epochs"].tolist()  # a member's stopping epoch is not counted
+        executed = min(max(epochs) + 1, config.max_epochs)
+        with_a_stopped_member = executed - (min(epochs) + 1)
+        assert set(sizes) <= {1, 2}
+        assert len(sizes) == 4 * with_a_stopped_member  # 59 training samples: 4 minibatches an epoch
+        if with_a_stopped_member:
+            break
+    assert sizes, "members should stop at different epochs"
 
 
 def test_determinism_and_state_dict_round_trip() -> None:

@@ -71,3 +71,32 @@ class DropoutMasks:
             self._numpy.bit_generator.state = {**numpy_state, "state": {"state": words}}
         else:
             self._torch.set_state(state["torch"])
+
+
+class MemberSubsetMasks:
+    """The masks of a :class:`DropoutMasks` drawn for all ``E`` members, restricted to some of them.
+
+    While some members of an ensemble have stopped training, only the others are computed
+    (:func:`vigor.discriminator.members.forward_members`); their masks are still cut from the masks the whole
+    ensemble would draw, so that a member's masks, and hence its training, do not depend on when the other
+    members stop.
+
+    Args:
+        masks: the ensemble's generator.
+        num_members: ``E``.
+        members: ``[E_a]`` indices of the members computed.
+    """
+
+    def __init__(self, masks: DropoutMasks, num_members: int, members: torch.Tensor) -> None:
+        self.masks, self.num_members, self.members = masks, num_members, members
+
+    def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
+        """The mask of :meth:`DropoutMasks.mask` for ``like`` ``[B, E_a*C, 1, T]`` (channels-last, member
+        ``members[i]`` owning channel block ``i``)."""
+        B, channels, _, T = like.shape
+        C = channels // self.members.numel()
+        shape = (B, self.num_members * C, 1, T)
+        whole = torch.empty(shape, dtype=like.dtype, device=like.device, memory_format=torch.channels_last)
+        mask = self.masks.mask(whole, p)  # [B, E*C, 1, T] channels-last: [B, 1, T, E, C] in memory
+        part = mask.permute(0, 2, 3, 1).view(B, 1, T, self.num_members, C).index_select(3, self.members)
+        return part.view(B, 1, T, channels).permute(0, 3, 1, 2)

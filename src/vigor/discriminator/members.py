@@ -10,9 +10,10 @@ with trajectory BC). A subclass adds its loss, its data layout and its metrics.
 
 Every member only reads and writes its own slice of every parameter and buffer (the leading dimension), so
 member ``e`` trains as it would alone (up to float rounding): its weights and shuffles come from generators
-seeded by ``(seed, e)``; a stopped member draws no shuffles, and its parameters, Adam state and batch-norm
-statistics stay frozen; the ensemble's loss is the sum of the members' losses, so each member gets its own
-gradient. Only the dropout masks of all members come from one stream.
+seeded by ``(seed, e)``; a stopped member is no longer computed (:func:`forward_members`), draws no
+shuffles, and its parameters, Adam state and batch-norm statistics stay frozen; the ensemble's loss is the
+sum of the members' losses, so each member gets its own gradient. Only the dropout masks of all members
+come from one stream (the whole ensemble's masks are drawn even while some members have stopped).
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import numpy as np
 import torch
 
 from vigor.discriminator.config import DiscriminatorConfig
-from vigor.discriminator.dropout import DropoutMasks
+from vigor.discriminator.dropout import DropoutMasks, MemberSubsetMasks
 from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.errors import UserError
-from vigor.optim import Adam, EarlyStopping, broadcast_members
+from vigor.optim import Adam, EarlyStopping
 from vigor.runtime import native_bfloat16_units
 
 
@@ -38,14 +39,45 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def gather_members(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``x[e, index[e]]`` for every member: ``x`` ``[E, n, ...]``, ``index`` ``[E, b]`` -> ``[E, b, ...]``.
+def gather_members(x: torch.Tensor, index: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    """``x[members[i], index[i]]`` for every row ``i`` of ``index``: ``x`` ``[E, n, ...]``, ``index``
+    ``[E_a, b]``, ``members`` ``[E_a]`` member indices (all ``E`` members in order if ``None``) ->
+    ``[E_a, b, ...]``.
 
     One ``index_select`` on the flattened samples (``take_along_dim`` is several times slower here).
     """
     E, n = x.shape[:2]
-    flat_index = (index + n * torch.arange(E, device=index.device).unsqueeze(1)).reshape(-1)
+    if members is None:
+        members = torch.arange(E, device=index.device)
+    flat_index = (index + n * members.unsqueeze(1)).reshape(-1)
     return x.reshape(E * n, *x.shape[2:]).index_select(0, flat_index).view(*index.shape, *x.shape[2:])
+
+
+def forward_members(
+    network: EnsembleDiscriminator,
+    descriptors: torch.Tensor,
+    masks: DropoutMasks | None,
+    members: torch.Tensor,
+) -> torch.Tensor:
+    """``network(descriptors, masks)`` for the ``members`` ``[E_a]`` (indices) alone:
+    ``descriptors`` ``[E_a, B, T, F]`` -> ``[E_a, B, T]`` logits.
+
+    The network runs on its parameters' rows of those members (``index_select``, so the gradients reach
+    the whole parameters, zero for the other members), with the dropout masks the whole ensemble would
+    draw (:class:`~vigor.discriminator.dropout.MemberSubsetMasks`); batch-norm statistics moved in training
+    mode are written back to the members' rows. So the members compute what they would in the whole
+    ensemble (up to float rounding: the head's block matrix and the loss reductions are smaller), and the
+    stopped members of a fit cost nothing (BENCHMARKS.md).
+    """
+    named = [*network.named_parameters(), *network.named_buffers()]
+    state = {name: tensor.index_select(0, members) for name, tensor in named}
+    if masks is not None:
+        masks = MemberSubsetMasks(masks, network.num_members, members)
+    logits = torch.func.functional_call(network, state, (descriptors, masks))
+    with torch.no_grad():
+        for name, buffer in network.named_buffers():
+            buffer.index_copy_(0, members, state[name])
+    return logits
 
 
 def derived_seed(seed: int, *stream: int) -> int:
@@ -152,40 +184,46 @@ class MemberEnsemble:
         optimizer: Adam,
         n: int,
         active: torch.Tensor,
-        minibatch: Callable[[torch.Tensor], Sequence[torch.Tensor]],
+        minibatch: Callable[[torch.Tensor, torch.Tensor], Sequence[torch.Tensor]],
     ) -> list[torch.Tensor]:
         """One training epoch of the ``active`` members over their ``n >= 1`` training samples.
 
-        Every member visits its samples in a fresh order of its own, in minibatches of ``batch_size``.
-        ``minibatch(index)`` gets the ``[E, b]`` sample indices, runs the forward pass (the network is in
-        training mode) and returns the ``[E]`` losses, then any further ``[E]`` per-member sums (such as
-        correct predictions). Returns the epoch's ``[E]`` mean loss per sample, then each sum over the
-        epoch divided by ``n``.
+        Every member visits its samples in a fresh order of its own, in minibatches of ``batch_size``; only
+        the active members are computed. ``minibatch(index, members)`` gets the ``[E_a, b]`` sample indices
+        of the ``[E_a]`` active members, runs their forward pass (the network is in training mode, see
+        :meth:`_training_logits`) and returns their ``[E_a]`` losses, then any further ``[E_a]``
+        per-member sums (such as correct predictions). Returns the epoch's ``[E]`` mean loss per sample,
+        then each sum over the epoch divided by ``n`` (zeros for the stopped members).
         """
         self.network.train()
-        buffers = list(self.network.buffers())  # BN statistics; none without batch norm
-        order = self._permutations(n, active)
+        members = active.nonzero().squeeze(1)
+        order = self._permutations(n, active).index_select(0, members)
         totals: list[torch.Tensor] = []
         for start in range(0, n, self.config.batch_size):
-            index = order[:, start : start + self.config.batch_size]  # [E, b]
-            saved = [b.clone() for b in buffers]  # BN running stats of stopped members must not move
-            loss, *sums = minibatch(index)
+            index = order[:, start : start + self.config.batch_size]  # [E_a, b]
+            loss, *sums = minibatch(index, members)
             optimizer.zero_grad()
-            # members are independent, so the gradient of the sum is each member's own gradient; where()
-            # rather than a product keeps a stopped member's NaN loss from poisoning the others
-            torch.where(active, loss, 0.0).sum().backward()
+            loss.sum().backward()  # members are independent: the gradient of the sum is each one's own
             optimizer.step(active)
             with torch.no_grad():
-                for b, old in zip(buffers, saved, strict=True):
-                    b.copy_(torch.where(broadcast_members(active, b), b, old))
                 values = [loss.detach() * index.shape[1], *sums]
                 if not totals:
                     totals = [
                         torch.zeros(self.num_members, dtype=torch.float32, device=self.device) for _ in values
                     ]
                 for total, value in zip(totals, values, strict=True):
-                    total += value
+                    total.index_add_(0, members, value.to(total.dtype))
         return [total / n for total in totals]
+
+    def _training_logits(self, x: torch.Tensor, index: torch.Tensor, members: torch.Tensor) -> torch.Tensor:
+        """``[E_a, b, T]`` training-mode logits of the ``members`` ``[E_a]`` on their minibatches
+        ``x[members[i], index[i]]`` (``x`` ``[E, n, T, F]``): the whole batched model while every member
+        trains, :func:`forward_members` once some have stopped."""
+        inputs = gather_members(x, index, members)
+        with self._autocast:
+            if members.numel() == self.num_members:
+                return self.network(inputs, self.dropout_masks)
+            return forward_members(self.network, inputs, self.dropout_masks, members)
 
     # --------------------------------------------------------------------------------------- inference
     def _prepare(self, x: torch.Tensor, name: str, dim: int = 3) -> torch.Tensor:

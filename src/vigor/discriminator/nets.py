@@ -8,7 +8,9 @@ the trajectory logit is the sum over the steps.
 **Every parameter and buffer has the member index as its leading dimension** (a convolution weight is
 ``[E, C_out, C_in, k]``, a bias ``[E, C_out]``). That is what makes the members independent inside one
 model: member ``e`` only ever reads and writes slice ``e``, so per-member optimiser steps, early-stopping
-snapshots and restores are slicing operations (see :mod:`vigor.discriminator.members`).
+snapshots and restores are slicing operations (see :mod:`vigor.discriminator.members`). The forward pass
+takes ``E`` from the parameters, so the rows of some members run as the ensemble of those members
+(:func:`vigor.discriminator.members.forward_members`).
 
 Batching over members:
 
@@ -168,7 +170,7 @@ class _ConvStack(nn.Module):
 
     def forward(self, x: torch.Tensor, shared: bool, masks: DropoutMasks | None) -> torch.Tensor:
         """``x``: ``[B, T, F+1]`` (shared by all members) or ``[B, T, E*(F+1)]`` (member-major features)."""
-        E = self.num_members
+        E = self.weights[0].shape[0]  # the parameters', which may be a subset's (members.forward_members)
         # [B, T, c] contiguous *is* [B, c, 1, T] in channels-last: a view, no copy
         h = x.unsqueeze(1).permute(0, 3, 1, 2)
         for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -302,10 +304,10 @@ class EnsembleDiscriminator(nn.Module):
         h = self._features(descriptors, masks)
         T = descriptors.shape[-2]
         if self.architecture == "lstm":
-            return self._lstm_head(_member_major(h, self.num_members), T)
+            return self._lstm_head(_member_major(h, self.head_weight.shape[0]), T)
         # head: per member C -> 1 conv with kernel k as y[..., j] = h @ w[:, :, j] followed by a shifted sum
         # out[t] = sum_j y[t + j - p, j] (zero padding)
-        E, B, k = self.num_members, h.shape[0], self.head_kernel
+        E, B, k = self.head_weight.shape[0], h.shape[0], self.head_kernel
         y = self._head_taps(h, self._head_block()).view(B, T, E, k)
         p = self.body.padding
         if p:
@@ -323,7 +325,7 @@ class EnsembleDiscriminator(nn.Module):
     def _inputs(self, descriptors: torch.Tensor) -> torch.Tensor:
         """Checks the input of :meth:`forward` and adds the timestamp: ``[B, T, F+1]`` (shared input) or
         ``[B, T, E*(F+1)]`` (member-major features)."""
-        E = self.num_members
+        E = self.head_weight.shape[0]
         shared = descriptors.dim() == 3
         if descriptors.dim() not in (3, 4) or (not shared and descriptors.shape[0] != E):
             raise ValueError(

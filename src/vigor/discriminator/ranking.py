@@ -272,10 +272,9 @@ class RankingRewardEnsemble(MemberEnsemble):
         """One epoch of the active members on ``x`` ``[E, n, T, F]``, ``levels`` ``[E, n]``; returns the
         ``[E]`` sample-weighted mean of the minibatch losses (training mode)."""
 
-        def minibatch(index: torch.Tensor) -> tuple[torch.Tensor]:
-            with self._autocast:
-                returns = self.network.trajectory_logits(gather_members(x, index), self.dropout_masks)
-            return (ranking_loss(returns.float(), torch.gather(levels, 1, index)),)
+        def minibatch(index: torch.Tensor, members: torch.Tensor) -> tuple[torch.Tensor]:
+            returns = self._training_logits(x, index, members).sum(dim=-1)
+            return (ranking_loss(returns.float(), gather_members(levels, index, members)),)
 
         (loss,) = self._run_epoch(opt, x.shape[1], active, minibatch)
         return loss

@@ -169,11 +169,9 @@ class DiscriminatorEnsemble(MemberEnsemble):
     ) -> list[torch.Tensor]:
         """One epoch of the active members on ``x`` ``[E, n, T, F]``; returns ``[E]`` loss and accuracy."""
 
-        def minibatch(index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        def minibatch(index: torch.Tensor, members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             yb, wb = labels[index], weights[index]
-            with self._autocast:
-                logits = self.network(gather_members(x, index), self.dropout_masks)
-            logits = logits.float()
+            logits = self._training_logits(x, index, members).float()
             correct = ((logits.detach().sum(-1) > 0) == (yb > 0.5)).sum(dim=1)
             return self._loss(logits, yb, wb), correct
 
