@@ -6,9 +6,10 @@
 ``record`` runs VIGOR with the task's packaged settings in-process and saves, for ``--fits`` iterations from
 iteration ``--start`` on, the ensemble's state before its fit and the fit's expert and learner
 descriptors. ``replay`` loads each state in turn, runs its fit, and prints the seconds of the whole set per
-repeat and the member-epochs the fits recorded. Fits late in a run are the representative ones: there the
-members stop at different epochs (early on they all run ``max_epochs``). To compare two versions of the
-code on identical fits, replay one recording with each (``PYTHONPATH`` at a checkout of the other).
+repeat and how many of the member-epochs the whole ensemble ran (``E`` members times the epochs of each
+fit) had the member still training. Fits late in a run are the representative ones: there the members
+stop at different epochs (early on they all run ``max_epochs``). To compare two versions of the code on
+identical fits, replay one recording with each (``PYTHONPATH`` at a checkout of the other).
 """
 
 from __future__ import annotations
@@ -52,17 +53,22 @@ def replay(path: str, repeats: int) -> None:
     first = recording["fits"][0]
     T, F = first["expert"].shape[-2:]
     ensemble = DiscriminatorEnsemble(recording["config"], F, T, seed=0, device="cpu")
+    max_epochs = recording["config"].max_epochs
     for _ in range(repeats):
-        member_epochs = 0
+        trained = whole = 0
         begin = time.perf_counter()
         for fit in recording["fits"]:
             ensemble.load_state_dict(fit["state"])
             ensemble.fit(fit["expert"], fit["learner"])
-            member_epochs += int(ensemble.member_metrics["epochs"].sum())
+            # a member that stopped trained in its recorded epochs and the stopping one
+            epochs = ensemble.member_metrics["epochs"]
+            active = torch.where(epochs < max_epochs, epochs + 1, epochs)
+            trained += int(active.sum())
+            whole += int(active.max()) * ensemble.num_members
         seconds = time.perf_counter() - begin
         print(
-            f"{len(recording['fits'])} fits: {seconds:.3f} s, {member_epochs} member-epochs, "
-            f"{torch.get_num_threads()} torch thread(s)"
+            f"{len(recording['fits'])} fits: {seconds:.3f} s; members trained {trained} member-epochs of the "
+            f"{whole} the whole ensemble ran; {torch.get_num_threads()} torch thread(s)"
         )
 
 

@@ -66,8 +66,9 @@ def forward_members(
     the whole parameters, zero for the other members), with the dropout masks the whole ensemble would
     draw (:class:`~vigor.discriminator.dropout.MemberSubsetMasks`); batch-norm statistics moved in training
     mode are written back to the members' rows. So the members compute what they would in the whole
-    ensemble (up to float rounding: the head's block matrix and the loss reductions are smaller), and the
-    stopped members of a fit cost nothing (BENCHMARKS.md).
+    ensemble (up to float rounding: some kernels, such as the head's block matrix product, run on
+    smaller shapes), and the stopped members of a fit cost no training passes (BENCHMARKS.md; the
+    validation passes, 6-14 % of an epoch, still run the whole ensemble).
     """
     named = [*network.named_parameters(), *network.named_buffers()]
     state = {name: tensor.index_select(0, members) for name, tensor in named}
