@@ -9,6 +9,10 @@ Builds the task's packaged discriminator ensemble (``discriminator`` section of 
 scores ``contexts x components x samples_per_component`` random descriptor series (the cost does not depend
 on the values or the weights). Uses only ``DiscriminatorEnsemble.reward``, so it runs against older
 checkouts too (``PYTHONPATH=OTHER/src``) for before/after figures.
+
+Every repeat of the pass is followed by a measurement of the matrix product, and the share is the median
+of the repeats' own ratios: on a VM whose speed drifts from minute to minute (BENCHMARKS.md), a rate
+measured once after all the repeats says little about the rate during them.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import torch  # noqa: E402
 
 from vigor.discriminator.training import DiscriminatorEnsemble  # noqa: E402
 from vigor.runner import resolve_config  # noqa: E402
-from vigor.runtime import configure_threads  # noqa: E402
+from vigor.runtime import configure_threads, keep_freed_memory  # noqa: E402
 from vigor.tasks import get_task  # noqa: E402
 
 
@@ -49,6 +53,7 @@ def main() -> None:
     parser.add_argument("--chunk-size", type=int, help="series per chunk (default: the config's)")
     args = parser.parse_args()
     configure_threads()
+    keep_freed_memory()  # as the CLI does
     overrides = [f"discriminator.reward_precision={args.precision}"]
     if args.chunk_size:
         overrides.append(f"discriminator.chunk_size={args.chunk_size}")
@@ -61,14 +66,16 @@ def main() -> None:
     ensemble = DiscriminatorEnsemble(cfg, F, T, seed=0, device="cpu")
     series = torch.randn(N, T, F, generator=torch.Generator().manual_seed(0))
     ensemble.reward(series[: cfg.chunk_size])  # warm-up: oneDNN builds its kernels once
-    times = []
+    C, k = cfg.channels, cfg.kernel_size if cfg.architecture == "cnn" else 1
+    # the convolutions (the head is a few per cent and counted as the issue counted it: not at all)
+    macs = (C * (F + 1) * k + (cfg.layers - 1) * C * C * k) * T * N * cfg.num_discriminators
+    times, rates, shares = [], [], []
     for _ in range(args.repeats):
         start = time.perf_counter()
         ensemble.reward(series)
         times.append(time.perf_counter() - start)
-    C, k = cfg.channels, cfg.kernel_size if cfg.architecture == "cnn" else 1
-    # the convolutions (the head is a few per cent and counted as the issue counted it: not at all)
-    macs = (C * (F + 1) * k + (cfg.layers - 1) * C * C * k) * T * N * cfg.num_discriminators
+        rates.append(matmul_rate())
+        shares.append(2 * macs / times[-1] / 1e9 / rates[-1])
     median = statistics.median(times)
     print(
         f"{args.task}: {N} series x {T} steps, {cfg.num_discriminators} members, {args.precision}, "
@@ -76,7 +83,10 @@ def main() -> None:
         f"{torch.backends.cpu.get_cpu_capability()}\n"
         f"  reward pass  median {median:.3f} s (min {min(times):.3f}, max {max(times):.3f}), "
         f"{2 * macs / median / 1e9:.1f} GFLOP/s\n"
-        f"  float32 matrix product 2048 x 2048: {matmul_rate():.1f} GFLOP/s"
+        f"  float32 matrix product 2048 x 2048 after each repeat: median {statistics.median(rates):.1f} "
+        f"GFLOP/s (min {min(rates):.1f}, max {max(rates):.1f})\n"
+        f"  the pass's rate over the matrix product's, per repeat: median {statistics.median(shares):.0%} "
+        f"(min {min(shares):.0%}, max {max(shares):.0%})"
     )
 
 
