@@ -191,6 +191,34 @@ def test_interleaving_and_validation_split() -> None:
     assert max(runs) <= 2
 
 
+def _held_out_experts(ensemble: DiscriminatorEnsemble, expert: torch.Tensor, learner: torch.Tensor) -> set:
+    """The experts (by index, expert ``i`` filled with ``i``) in every member's validation slots."""
+    _, (x, labels, _) = ensemble._layout(expert, learner)
+    held = [set(x[e, labels > 0.5, 0, 0].long().tolist()) for e in range(ensemble.num_members)]
+    assert all(h == held[0] for h in held)  # the same experts for every member
+    return held[0]
+
+
+def test_the_held_out_experts_are_a_fixed_random_draw_across_contexts() -> None:
+    """The original shuffles its flattened expert array once: the validation slots hold experts of random
+    train contexts (in context order they would be the last context's 27, 28, 29), the same ones in every
+    fit of a run and after a resume, a different draw for another seed."""
+    Ne, Nl = 30, 36  # 6 contexts x 5 demonstrations, context c owning experts 5c .. 5c + 4
+    expert = torch.arange(Ne, dtype=torch.float64).view(Ne, 1, 1).expand(Ne, T, F_).contiguous()
+    learner = -torch.ones(3, Nl, T, F_, dtype=torch.float64)
+    draws = []
+    for seed in range(8):
+        ensemble = _cpu(_config(num_discriminators=3), seed=seed)
+        held = _held_out_experts(ensemble, expert, learner)
+        assert len(held) == 3
+        assert _held_out_experts(ensemble, expert, learner) == held  # every fit
+        assert _held_out_experts(_cpu(_config(num_discriminators=3), seed=seed), expert, learner) == held
+        draws.append(frozenset(held))
+    assert len(set(draws)) == len(draws)  # eight seeds, eight different draws
+    assert sum(len({i // 5 for i in held}) > 1 for held in draws) >= 6  # mostly from several contexts
+    assert frozenset({27, 28, 29}) not in draws
+
+
 def test_training_separates_an_easy_problem_with_both_losses() -> None:
     for loss in ("stepwise", "trajectory"):
         ensemble = _cpu(_config(num_discriminators=2, loss=loss, learning_rate=3e-3))

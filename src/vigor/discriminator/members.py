@@ -83,7 +83,7 @@ def forward_members(
 
 def derived_seed(seed: int, *stream: int) -> int:
     """An independent seed per purpose, all derived from ``seed``: (0, e) initial weights of member ``e``,
-    (1, e) shuffles of member ``e``, (2,) dropout masks."""
+    (1, e) shuffles of member ``e``, (2,) dropout masks, (3,) the order of a discriminator fit's experts."""
     state = np.random.SeedSequence([int(seed) % 2**64, *stream]).generate_state(1, dtype=np.uint64)[0]
     return int(state) & 0x7FFF_FFFF_FFFF_FFFF
 

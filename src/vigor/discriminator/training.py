@@ -8,8 +8,11 @@ independently, but with all ``E`` members in one batched model (the shared machi
   divided by their batch mean. The learner samples are shuffled (each member its own order), then
   learner and expert samples are interleaved, learner first and spread evenly, and the last
   ``ceil(validation_split * (Ne + Nl))`` slots are the validation set (30 experts / 36 learners:
-  4 learners + 3 experts). The expert order is fixed, so the same experts are always held out, as in the
-  original.
+  4 learners + 3 experts). The experts are shuffled once, by a permutation fixed by the seed, the same
+  for every member and every fit: as the original shuffles its flattened expert array once, so the
+  held-out experts are a random draw across the train contexts, always the same ones. (In context
+  order they would all be the last context's, which would then train on fewer demonstrations than the
+  others, and with many contexts the last ones would never be positives.)
 * every epoch: a fresh shuffle of the training set per member, minibatches of ``batch_size``, Adam.
 * warm start: the networks and the Adam moments persist across calls; only early stopping resets.
 * early stopping per member (:class:`~vigor.optim.EarlyStopping`): the first
@@ -31,7 +34,7 @@ import torch
 import torch.nn.functional as F
 
 from vigor.discriminator.config import DiscriminatorConfig
-from vigor.discriminator.members import MemberEnsemble, gather_members
+from vigor.discriminator.members import MemberEnsemble, derived_seed, gather_members
 from vigor.runtime import flush_denormals
 
 #: validation minibatches are twice the training batch size in the original
@@ -72,6 +75,8 @@ class DiscriminatorEnsemble(MemberEnsemble):
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__(config, num_features, num_steps, seed, device)
+        #: seeds :meth:`expert_order`; part of the checkpoint, as everything a resumed fit depends on
+        self.expert_order_seed = derived_seed(seed, 3)
         #: persists across fits (warm start): the parameters are views of its flat buffer
         self.optimizer = self._new_optimizer()
         self.num_fits = 0
@@ -84,7 +89,8 @@ class DiscriminatorEnsemble(MemberEnsemble):
         """One VIGOR iteration of discriminator training (every member continues from its current state).
 
         Args:
-            expert: ``[Ne, T, F]`` expert descriptors, the same for all members (in a fixed order).
+            expert: ``[Ne, T, F]`` expert descriptors, the same for all members and fits (shuffled by
+                :meth:`expert_order`).
             learner: ``[E, Nl, T, F]`` learner descriptors, member ``e`` gets its own fresh samples
                 ``learner[e]``.
 
@@ -134,6 +140,7 @@ class DiscriminatorEnsemble(MemberEnsemble):
         Ne, Nl = expert.shape[0], learner.shape[1]
         if Ne == 0 or Nl == 0:
             raise ValueError("fit needs at least one expert and one learner sample")
+        expert = expert[self.expert_order(Ne)]
 
         # The original shuffles the learner array every iteration (not the experts); it decides which
         # learners land in the validation slots. Each member shuffles its own samples.
@@ -147,6 +154,12 @@ class DiscriminatorEnsemble(MemberEnsemble):
         train = (data[:, :num_train], labels[:num_train], weights[:num_train])
         val = (data[:, num_train:], labels[num_train:], weights[num_train:])
         return train, val
+
+    def expert_order(self, num_experts: int) -> torch.Tensor:
+        """``[Ne]``: the fixed permutation of the experts every fit uses, drawn from
+        :attr:`expert_order_seed` afresh each time (the same permutation for the same ``Ne``)."""
+        generator = torch.Generator().manual_seed(self.expert_order_seed)
+        return torch.randperm(num_experts, generator=generator).to(self.device)
 
     def _loss(self, logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """Per-member weighted BCE: ``logits`` ``[E, b, T]``, ``labels``/``weights`` ``[E, b]`` -> ``[E]``."""
@@ -219,11 +232,20 @@ class DiscriminatorEnsemble(MemberEnsemble):
     # ------------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue bit-identically: weights, BN statistics, Adam moments
-        and step counts, generator states, and the number of fits so far."""
-        return {**super().state_dict(), "optimizer": self.optimizer.state_dict(), "num_fits": self.num_fits}
+        and step counts, generator states, the number of fits so far and the seed of the experts' order."""
+        return {
+            **super().state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "num_fits": self.num_fits,
+            "expert_order_seed": self.expert_order_seed,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` into an ensemble built with the same config and shapes."""
         super().load_state_dict(state)
         self.optimizer.load_state_dict(state["optimizer"])
         self.num_fits = int(state["num_fits"])
+        seed = state["expert_order_seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise ValueError(f"discriminators.expert_order_seed: {seed!r} is no seed")
+        self.expert_order_seed = seed
