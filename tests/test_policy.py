@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -12,7 +13,14 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 from vigor.policy.gmm import GaussianMixtures
-from vigor.policy.more import CONSTANT_REWARD, OK, QuadraticSurrogate, fit_quadratic_surrogate, more_step
+from vigor.policy.more import (
+    CONSTANT_REWARD,
+    FAILED_SURROGATE,
+    OK,
+    QuadraticSurrogate,
+    fit_quadratic_surrogate,
+    more_step,
+)
 
 
 def random_spd(dim: int, generator: torch.Generator, scale: float = 1.0) -> torch.Tensor:
@@ -124,15 +132,21 @@ def test_constant_rewards_leave_components_unchanged():
     torch.testing.assert_close(step.chol, chols)
 
 
-def test_nan_rewards_are_reported_as_failed_not_applied():
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_rewards_are_reported_as_failed_not_applied(bad):
+    """A NaN or infinite reward is a failed surrogate (counted in ``policy/failed_surrogates``), not a flat
+    reward skipped as ``CONSTANT_REWARD``; the component stays as it was."""
     generator = torch.Generator().manual_seed(4)
     means, chols = random_components(2, 3, generator)
     x = means[:, None] + torch.randn(2, 50, 3, generator=generator, dtype=torch.float64) @ chols.mT
     rewards = torch.randn(2, 50, generator=generator, dtype=torch.float64)
-    rewards[1, 5] = float("nan")
-    step = more_step(means, chols, fit_quadratic_surrogate(x, rewards, means, chols), 0.2)
-    assert step.status[0] == OK and step.status[1] != OK
+    rewards[1, 5] = bad
+    surrogate = fit_quadratic_surrogate(x, rewards, means, chols)
+    assert surrogate.ok.tolist() == [True, False] and not surrogate.constant_reward.any()
+    step = more_step(means, chols, surrogate, 0.2)
+    assert step.status.tolist() == [OK, FAILED_SURROGATE]
     torch.testing.assert_close(step.mean[1], means[1])
+    torch.testing.assert_close(step.chol[1], chols[1])
 
 
 @settings(max_examples=25, deadline=None)

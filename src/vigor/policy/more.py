@@ -140,7 +140,8 @@ def fit_quadratic_surrogate(
 
     Returns:
         The surrogate; ``ok`` is False where the normal equations could not be solved or gave non-finite
-        values, ``constant_reward`` where all rewards of a component are equal (nothing to fit).
+        values or a reward is not finite, ``constant_reward`` where all rewards of a component are equal
+        and finite (nothing to fit).
     """
     B, S, D = samples.shape
     white = torch.linalg.solve_triangular(chol, (samples - mean[:, None, :]).transpose(-1, -2), upper=False)
@@ -148,9 +149,13 @@ def fit_quadratic_surrogate(
     rows, cols = torch.triu_indices(D, D)
     reward_mean = rewards.mean(1, keepdim=True)
     reward_std = rewards.std(1, keepdim=True)
-    constant = (reward_std[:, 0] == 0) | ~torch.isfinite(reward_std[:, 0])
-    safe_std = torch.where(constant[:, None], torch.ones_like(reward_std), reward_std)
-    targets = ((rewards - reward_mean) / safe_std).float()
+    # a NaN or infinite reward is a failure of the reward (a diverged discriminator, a broken descriptor),
+    # reported as a failed surrogate: it must not pass for a flat reward with nothing to fit
+    finite = torch.isfinite(rewards).all(1)
+    constant = finite & (reward_std[:, 0] == 0)
+    usable = finite & ~constant
+    safe_std = torch.where(usable[:, None], reward_std, torch.ones_like(reward_std))
+    targets = torch.where(usable[:, None], (rewards - reward_mean) / safe_std, 0.0).float()
 
     theta = torch.empty(B, rows.numel() + D, dtype=torch.float32, device=samples.device)
     solved = torch.empty(B, dtype=torch.bool, device=samples.device)
@@ -182,9 +187,9 @@ def fit_quadratic_surrogate(
     linear = (chol_inv.transpose(-1, -2) @ linear_white[..., None])[..., 0] + (quadratic @ mean[..., None])[
         ..., 0
     ]
-    scale = torch.where(constant, torch.zeros_like(reward_std[:, 0]), reward_std[:, 0])
+    scale = torch.where(usable, reward_std[:, 0], torch.zeros_like(reward_std[:, 0]))
     quadratic, linear = quadratic * scale[:, None, None], linear * scale[:, None]
-    ok = solved & torch.isfinite(quadratic).flatten(1).all(-1) & torch.isfinite(linear).all(-1) & ~constant
+    ok = solved & torch.isfinite(quadratic).flatten(1).all(-1) & torch.isfinite(linear).all(-1) & usable
     return QuadraticSurrogate(quadratic, linear, ok, constant)
 
 
