@@ -125,6 +125,8 @@ def test_a_plain_pickle_checkpoint_is_one_line_without_torchs_warning(tmp_path, 
         ("nan", "holds NaN or infinite values"),
         ("iteration=abc", "iteration 'abc' is no non-negative integer"),
         ("iteration=-5", "iteration -5 is no non-negative integer"),
+        ("chols=0", "chols: a covariance factor has a diagonal entry <= 0"),
+        ("chols=upper", "chols: a covariance factor is not lower triangular"),
     ],
 )
 @pytest.mark.parametrize("command", ["evaluate", "resume", "plot"])
@@ -138,6 +140,9 @@ def test_a_checkpoint_with_a_valid_digest_but_nonsense_values_is_refused(
         for key, value in state["policies"].items():
             if torch.is_tensor(value) and value.is_floating_point():
                 state["policies"][key] = torch.full_like(value, float("nan"))
+    elif change.startswith("chols"):  # finite, but no Cholesky factor: the update would fail on it
+        chols = state["policies"]["chols"]
+        state["policies"]["chols"] = torch.zeros_like(chols) if change == "chols=0" else chols + chols.mT
     else:
         state["iteration"] = int(change.split("=")[1]) if change.endswith("5") else change.split("=")[1]
     buffer = io.BytesIO()

@@ -18,8 +18,8 @@ A checkpoint is the method's :meth:`Method.state_dict` plus the driver's own ent
 completed iterations, wall time, torch's global generator, the settings it was made with), which the
 method never reads. Before a checkpoint is restored, its method entries are checked against the state of
 the freshly set-up method (:func:`state_mismatch`): a checkpoint that does not fit the run is refused as
-a damaged file, in one line; an exception raised by the method's own :meth:`~Method.load_state_dict`
-after that is a bug of the method and surfaces as its traceback.
+a damaged file, in one line, as is a ``ValueError`` of the method's own :meth:`~Method.load_state_dict`
+(values that cannot be a state); any other exception there is a bug of the method (its traceback).
 """
 
 from __future__ import annotations
@@ -132,8 +132,9 @@ class Method(ABC):
 
     @abstractmethod
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned (after :meth:`setup`; the checkpoint's keys and tensor
-        shapes are already checked). An exception raised here is a bug of the method."""
+        """Restore what :meth:`state_dict` returned (after :meth:`setup`; keys, tensor shapes and finite
+        floats are checked). ``ValueError`` (naming the entry): values that cannot be a state, reported
+        as a damaged checkpoint; any other exception raised here is a bug of the method."""
 
     # ------------------------------------------------------------------ what a method may change
     def prepare(
@@ -420,7 +421,7 @@ def state_mismatch(expected: Any, found: Any, path: str = "") -> str | None:
 def restore(method: Method, run: RunDirectory, checkpoint: dict[str, Any]) -> int:
     """Load a checked checkpoint into ``method`` (after its :meth:`~Method.setup`) and torch's global
     generator; returns the number of completed iterations. A state that does not fit the run's method is
-    one line (the module docstring); the method's own ``load_state_dict`` runs unguarded."""
+    one line (the module docstring), and so is a ``ValueError`` of the method's own ``load_state_dict``."""
     state = method_entries(checkpoint)
     if problem := state_mismatch(method.state_dict(), state):
         raise run.damaged(
@@ -429,7 +430,10 @@ def restore(method: Method, run: RunDirectory, checkpoint: dict[str, Any]) -> in
     generator = checkpoint.get("torch_rng")
     if not isinstance(generator, torch.Tensor) or generator.shape != torch.get_rng_state().shape:
         raise run.damaged("checkpoints/state.pt", "damaged state (torch_rng)")
-    method.load_state_dict(state)
+    try:
+        method.load_state_dict(state)
+    except ValueError as error:
+        raise run.damaged("checkpoints/state.pt", f"damaged checkpoint ({error})") from None
     torch.set_rng_state(generator)
     return int(checkpoint["iteration"])
 

@@ -96,4 +96,11 @@ class GaussianMixtures:
 
     @classmethod
     def from_state_dict(cls, state: dict[str, torch.Tensor]) -> GaussianMixtures:
-        return cls(state["means"].clone(), state["chols"].clone())
+        """The mixtures of :meth:`state_dict`; ``ValueError`` when ``chols`` holds a matrix that is no
+        Cholesky factor (lower triangular with a positive diagonal), which no update ever writes."""
+        chols = state["chols"]
+        if not bool((chols.diagonal(dim1=-2, dim2=-1) > 0).all()):
+            raise ValueError("chols: a covariance factor has a diagonal entry <= 0 (no Cholesky factor)")
+        if not torch.equal(chols, chols.tril()):
+            raise ValueError("chols: a covariance factor is not lower triangular (no Cholesky factor)")
+        return cls(state["means"].clone(), chols.clone())
