@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -143,6 +144,51 @@ def small_run(tmp_path_factory) -> Path:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     return root / "run"
+
+
+def _block(run: Path, case: str) -> tuple[Path, tuple[str, ...]]:
+    """Put a folder or a file where ``case`` says the run writes the other; returns it and the command."""
+    resume = ("train", "--resume", str(run), "--iterations", "3")
+    if case == "lock-is-a-folder":
+        (run / ".lock").unlink(missing_ok=True)
+        (run / ".lock").mkdir()
+        return run / ".lock", resume
+    if case == "plots-is-a-file":
+        shutil.rmtree(run / "plots")
+        (run / "plots").write_text("x")
+        return run / "plots", ("plot", str(run))
+    if case == "a-plot-is-a-folder":
+        (run / "plots" / "learning_curves.png").unlink()
+        (run / "plots" / "learning_curves.png").mkdir()
+        return run / "plots" / "learning_curves.png", ("plot", str(run))
+    # no checkpoint yet, and a file named checkpoints: the first iteration runs, its checkpoint cannot
+    shutil.rmtree(run / "checkpoints")
+    (run / "summary.json").unlink()
+    (run / "checkpoints").write_text("x")
+    return run / "checkpoints", resume
+
+
+@pytest.mark.parametrize(
+    "case", ["lock-is-a-folder", "plots-is-a-file", "a-plot-is-a-folder", "checkpoints-is-a-file"]
+)
+def test_a_file_or_folder_in_the_way_of_a_runs_output_is_one_line(tmp_path, small_run, case):
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    blocked, command = _block(run, case)
+    result = vigor(*command, cwd=tmp_path)
+    # a run without a checkpoint says so on a note line before it starts
+    result.stderr = "\n".join(line for line in result.stderr.splitlines() if not line.startswith("note: "))
+    assert_one_line_error(result, f"{blocked}: cannot write (")
+
+
+@pytest.mark.parametrize("plot", ["demos.xyz", "no-folder/demos.png", "a-folder.png"])
+def test_demos_show_into_a_place_it_cannot_write_is_one_line(tmp_path, small_dataset, plot):
+    save_dataset(small_dataset, tmp_path / "d.npz")
+    (tmp_path / "a-folder.png").mkdir()
+    result = vigor("demos", "show", "d.npz", "--plot", plot, cwd=tmp_path)
+    assert_one_line_error(result, f"{plot}: cannot write")
+    if plot.endswith(".xyz"):  # an unknown format is refused before the work: nothing on stdout
+        assert result.stdout == ""
 
 
 @pytest.mark.parametrize("samples", ["0", "-1", "100000000"])

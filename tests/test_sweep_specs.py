@@ -218,6 +218,23 @@ def test_reproduce_refuses_an_out_that_is_a_file(tmp_path):
     assert_one_line_error(result.returncode, result.stderr, f"--out {tmp_path / 'file'}")
 
 
+@pytest.mark.parametrize("where", ["out-is-a-file", "bookkeeping-is-a-file", "logs-is-a-file"])
+def test_a_file_where_the_sweep_writes_a_folder_is_one_line(tmp_path, where):
+    """The sweep's output root, its bookkeeping folder and its log folder are created before any run
+    starts: a file in their place is one line naming it, and no worker runs."""
+    out = tmp_path / "out"
+    blocked = {"out-is-a-file": out, "bookkeeping-is-a-file": out / ".sweep"}.get(
+        where, out / ".sweep" / "logs"
+    )
+    blocked.parent.mkdir(parents=True, exist_ok=True)
+    blocked.write_text("x")
+    spec = write_spec(tmp_path, grid={"seeds": [0]})
+    code, output = invoke("sweep", str(spec), "--jobs", "1")
+    assert code == 2 and "Traceback" not in output
+    assert f"error: {blocked}" in output and "cannot write (" in output
+    assert not (out / "planar-reacher").exists()
+
+
 @pytest.mark.parametrize("where", ["inside-a-file", "png-is-a-folder"])
 def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
     spec = load_spec(write_spec(tmp_path))
@@ -228,7 +245,7 @@ def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
     if where == "png-is-a-folder":
         (out / "figure6.png").mkdir(parents=True)  # the figure's own file cannot be written
     result = vigor_cli("reproduce", "figure6", "--sweep-dir", str(spec.out), "--out", str(out))
-    assert_one_line_error(result.returncode, result.stderr, "cannot write the figure there")
+    assert_one_line_error(result.returncode, result.stderr, "cannot write")
     assert str(out) in result.stderr
 
 

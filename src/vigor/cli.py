@@ -317,9 +317,11 @@ def demos_show(
     _threads()
     from vigor.demos.dataset import load_dataset
     from vigor.evaluation import evaluate_expert
-    from vigor.plots import plot_demonstrations
+    from vigor.plots import check_figure_path, plot_demonstrations
     from vigor.tasks import get_task, task_spec
 
+    if plot_file is not None:
+        check_figure_path(plot_file)  # before the work, not after the table
     dataset = load_dataset(file)
     task = get_task(dataset.task)
     dataset = load_dataset(file, task)

@@ -1,5 +1,15 @@
 """The exceptions the CLI turns into one line on stderr: bad input (exit status 2) and an interrupted run."""
 
+from __future__ import annotations
+
+import contextlib
+import errno
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
 
 class UserError(Exception):
     """Bad input from the user: a missing or malformed file, a wrong shape, an unknown config key.
@@ -18,3 +28,27 @@ class RunInterrupted(Exception):
     def __init__(self, message: str, signal_number: int) -> None:
         super().__init__(message)
         self.signal_number = signal_number
+
+
+def write_problem(error: OSError) -> str:
+    """Why a write failed, in a few words (``no space left on device``, ``Is a directory``, ...)."""
+    reasons = {
+        errno.ENOSPC: "no space left on device",
+        errno.EEXIST: "a file is where a folder belongs",  # mkdir(exist_ok=True) over a file
+        errno.ENOTDIR: "a part of the path is a file, not a folder",
+    }
+    return reasons.get(error.errno) or error.strerror or str(error)
+
+
+@contextlib.contextmanager
+def writing(target: str | Path, hint: str = "") -> Iterator[None]:
+    """An ``OSError`` in the block (no permission, a file where a folder belongs or the other way round, a
+    full disk) becomes a :class:`UserError` naming the file it concerns (else ``target``) and the problem;
+    ``hint`` is appended after a semicolon. Wrap the creation of outputs, not work that writes them
+    somewhere deeper."""
+    try:
+        yield
+    except OSError as error:
+        where = error.filename if error.filename is not None else target
+        suffix = f"; {hint}" if hint else ""
+        raise UserError(f"{where}: cannot write ({write_problem(error)}){suffix}") from None

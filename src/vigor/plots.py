@@ -16,10 +16,32 @@ matplotlib.use("Agg")
 import matplotlib.patheffects as path_effects  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
+
+from vigor.errors import UserError, writing  # noqa: E402
 
 COLOURS = plt.get_cmap("tab10").colors
 MAX_CONTEXTS = 6
+
+
+def check_figure_path(path: Path) -> None:
+    """``UserError`` when matplotlib cannot write a figure in the format of ``path``'s suffix (no suffix
+    is PNG)."""
+    suffix = Path(path).suffix.lstrip(".").lower()
+    if suffix and suffix not in FigureCanvasBase.get_supported_filetypes():
+        raise UserError(f"{path}: cannot write a figure as .{suffix} (write .png, .pdf or .svg)")
+
+
+def save_figure(fig, path: Path, dpi: int = 120) -> None:
+    """Save ``fig`` to ``path`` and close it. A format matplotlib cannot write (:func:`check_figure_path`)
+    or a path that cannot be written is one line (:class:`~vigor.errors.UserError`) naming the file."""
+    try:
+        check_figure_path(path)
+        with writing(path):
+            fig.savefig(path, dpi=dpi)
+    finally:
+        plt.close(fig)
 
 
 def grid(count: int, size: float = 3.2, projection: str | None = None):
@@ -67,8 +89,7 @@ def plot_target_distances(
             ax.legend(fontsize=6)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_policy_paths(spec, task, evaluation, contexts: np.ndarray, path: Path, title: str) -> None:
@@ -91,8 +112,7 @@ def plot_policy_paths(spec, task, evaluation, contexts: np.ndarray, path: Path, 
     )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_demonstrations(spec, task, paths: np.ndarray, contexts: np.ndarray, path: Path, title: str) -> None:
@@ -113,8 +133,7 @@ def plot_demonstrations(spec, task, paths: np.ndarray, contexts: np.ndarray, pat
     )
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 #: the largest magnitude a learning curve draws (see :func:`plot_learning_curves`)
@@ -162,8 +181,7 @@ def plot_learning_curves(
         ax.legend(fontsize=7)
         ax.tick_params(labelsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def colour(k: int) -> tuple[float, float, float]:

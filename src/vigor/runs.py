@@ -25,7 +25,6 @@ torch is imported by the checkpoints' two methods alone: reading a run's config,
 from __future__ import annotations
 
 import csv
-import errno
 import fcntl
 import hashlib
 import io
@@ -46,7 +45,7 @@ import yaml
 
 from vigor import __version__
 from vigor.config import Config, read_yaml
-from vigor.errors import UserError
+from vigor.errors import UserError, write_problem, writing
 
 CHECKPOINT = "state.pt"
 LOCK = ".lock"
@@ -163,12 +162,15 @@ class RunDirectory:
     def lock(self) -> Iterator[None]:
         """Hold the run's lock while the block runs (re-entrant within a process); ``UserError`` when
         another process holds it."""
-        self.path.mkdir(parents=True, exist_ok=True)
+        with writing(self.path):
+            self.path.mkdir(parents=True, exist_ok=True)
         key = str(self.path.resolve())
         if key in _HELD_LOCKS:
             yield
             return
-        with open(self.path / LOCK, "a") as handle:
+        with writing(self.path / LOCK):
+            handle = open(self.path / LOCK, "a")
+        with handle:
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -272,7 +274,8 @@ class RunDirectory:
         import torch  # only the checkpoints need it (module docstring)
 
         buffer = framed_checkpoint_buffer(lambda into: torch.save(state, into))
-        self.checkpoints.mkdir(parents=True, exist_ok=True)
+        with writing(self.checkpoints):
+            self.checkpoints.mkdir(parents=True, exist_ok=True)
         with buffer.getbuffer() as content:
             self._write_atomically(self.checkpoints / CHECKPOINT, content)
 
@@ -358,10 +361,8 @@ class RunDirectory:
             raise self._write_failed(target, error) from None
 
     def _write_failed(self, file: Path, error: OSError) -> UserError:
-        reason = "no space left on device" if error.errno == errno.ENOSPC else (error.strerror or str(error))
-        return UserError(
-            f"{file}: cannot write ({reason}); the last checkpoint is intact, {self.resume_hint()}"
-        )
+        intact = f"the last checkpoint is intact, {self.resume_hint()}"
+        return UserError(f"{file}: cannot write ({write_problem(error)}); {intact}")
 
 
 def _format(value: Any) -> Any:

@@ -27,13 +27,12 @@ in the returned :attr:`Figure.note`.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import shutil
 import statistics
 import tempfile
 import textwrap
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,9 +41,10 @@ import numpy as np
 from matplotlib.colors import to_rgb
 
 from vigor import names
-from vigor.errors import UserError
+from vigor.errors import UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec, shipped_specs
 from vigor.experiments.sweep import recorded_spec, summaries
+from vigor.plots import save_figure
 from vigor.runner import evaluate_run
 from vigor.runs import RunDirectory
 from vigor.settings import resolve_config
@@ -105,7 +105,7 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
             f"{spec.out}: holds none of the {len(spec.runs)} runs of {spec.name}, so there is nothing to "
             "draw (is it the output root of a sweep?)"
         )
-    with _writing(folder):
+    with writing(folder):
         folder.mkdir(parents=True, exist_ok=True)
     missing = [run.id for run in spec.runs if run.id not in done]
     figure = Figure(folder / f"{name}.png", folder / f"{name}.csv", missing)
@@ -116,15 +116,6 @@ def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None)
         figure.note = settings_note(spec, (run for run in spec.runs if run.id in done))
         drawer(spec, done, figure)
     return figure
-
-
-@contextlib.contextmanager
-def _writing(target: Path) -> Iterator[None]:
-    """An unwritable figure folder or file (no permission, a file in the path, a full disk) is one line."""
-    try:
-        yield
-    except OSError as error:
-        raise UserError(f"{target}: cannot write the figure there ({error.strerror or error})") from None
 
 
 def _drawer(name: str) -> Callable[[SweepSpec, dict, Figure], None] | None:
@@ -156,9 +147,7 @@ def _finish(fig, figure: Figure, title: str) -> None:  # noqa: ANN001 - a matplo
         height += 0.005 + 0.025 * len(lines)
     bottom = height + 0.015 if height > 0.01 else 0.0
     fig.tight_layout(rect=(0, bottom, 1, 0.95))
-    with _writing(figure.png):
-        fig.savefig(figure.png, dpi=130)
-    plt.close(fig)
+    save_figure(fig, figure.png, dpi=130)
 
 
 def _missing_note(missing: list[str]) -> str:
@@ -411,7 +400,7 @@ def draw_task_figure(spec: SweepSpec, done: dict, figure: Figure, name: str) -> 
             source = next((path for path in written if part in path.name), None)
             if source is None:
                 raise UserError(f"{name}: {run.task}'s figures wrote no file named *{part}*")
-            with _writing(figure.png.with_name(f"{name}{suffix}.png")):
+            with writing(figure.png.with_name(f"{name}{suffix}.png")):
                 shutil.move(source, figure.png.with_name(f"{name}{suffix}.png"))
     _write_csv(figure, _component_rows(run, splits["test"], len(data.test_contexts)))
 
@@ -478,7 +467,7 @@ def _write_csv(figure: Figure, rows: list[dict]) -> None:
     the paper's settings, a ``settings_note`` row with the figure's footnote."""
     columns = list(dict.fromkeys(key for row in rows for key in row))
     notes = ["settings_note"] if figure.note else []
-    with _writing(figure.csv), figure.csv.open("w", newline="") as handle:
+    with writing(figure.csv), figure.csv.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=[*columns, "missing_run", *notes], restval="")
         writer.writeheader()
         for row in rows:

@@ -20,7 +20,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
-from vigor.errors import RunInterrupted, UserError
+from vigor.errors import RunInterrupted, UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
 from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_spec, todo
 from vigor.runtime import configure_threads
@@ -101,7 +101,7 @@ def submit_slurm(spec: SweepSpec, settings: dict[str, Any], runs: list[SweepRun]
         pending = [executor.submit(SweepJob(spec_file, out, run.id)) for run in runs]
     jobs = list(pending)
     record = bookkeeping(spec.out) / "slurm" / "jobs.tsv"
-    with record.open("a") as handle:
+    with writing(record, "the jobs were submitted: see squeue"), record.open("a") as handle:
         for job, run in zip(jobs, runs, strict=True):
             handle.write(f"{job.job_id}\t{run.id}\n")
     return jobs

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vigor.config import MAX_CONFIG_BYTES
-from vigor.errors import RunInterrupted, UserError
+from vigor.errors import RunInterrupted, UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec
 from vigor.machine import THREADS_VARIABLE, WAIT_POLICY_VARIABLE, available_cores
 from vigor.runs import LOCK, RunDirectory
@@ -87,10 +87,11 @@ def bookkeeping(root: Path) -> Path:
 def record_spec(spec: SweepSpec) -> None:
     """Note which spec file made the sweep under its output root (``vigor reproduce`` reads it)."""
     folder = bookkeeping(spec.out)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "sweep.json").write_text(
-        json.dumps({"spec": str(spec.file.resolve()), "name": spec.name}) + "\n"
-    )
+    with writing(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "sweep.json").write_text(
+            json.dumps({"spec": str(spec.file.resolve()), "name": spec.name}) + "\n"
+        )
 
 
 def recorded_spec(root: Path) -> Path | None:
@@ -328,10 +329,11 @@ def execute(root: Path, run: SweepRun) -> str:
 def record_failure(root: Path, run: SweepRun, error: str, returncode: int | None = None) -> None:
     """Write the failure record of ``run`` (its error, exit status and log file)."""
     file = failure_file(root, run)
-    file.parent.mkdir(parents=True, exist_ok=True)
     record = {"run": run.id, "error": error, "returncode": returncode, "log": str(log_file(root, run)),
               "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
-    file.write_text(json.dumps(record, indent=1) + "\n")
+    with writing(file):
+        file.parent.mkdir(parents=True, exist_ok=True)
+        file.write_text(json.dumps(record, indent=1) + "\n")
 
 
 def read_failure(root: Path, run: SweepRun) -> dict[str, Any] | None:
@@ -405,10 +407,12 @@ def run_local(
             on_event(run, "started")
         resuming = (run.directory / "config.yaml").is_file()
         log = log_file(spec.out, run)
-        log.parent.mkdir(parents=True, exist_ok=True)
+        with writing(log):
+            log.parent.mkdir(parents=True, exist_ok=True)
+            handle = log.open("a")
         env = {**os.environ, THREADS_VARIABLE: threads, "MKL_NUM_THREADS": threads}
         env.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")  # see vigor.machine.wait_passively
-        with log.open("a") as handle:
+        with handle:
             handle.write(
                 f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(worker_command(spec, run))}\n"
             )

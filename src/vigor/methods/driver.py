@@ -36,7 +36,7 @@ import torch
 
 from vigor.config import Config, TrainingConfig
 from vigor.demos.split import ExperimentData
-from vigor.errors import RunInterrupted, UserError
+from vigor.errors import RunInterrupted, UserError, writing
 from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits, split_summary
 from vigor.plots import plot_learning_curves, plot_policy_paths
 from vigor.policy.gmm import GaussianMixtures
@@ -486,7 +486,8 @@ def write_plots(
 ) -> None:
     """The task figures of each split's final policies and the learning curves, into ``run.plots``."""
     spec = task_spec(task.name)
-    run.plots.mkdir(parents=True, exist_ok=True)
+    with writing(run.plots):  # the figures themselves are saved by vigor.plots.save_figure, one line too
+        run.plots.mkdir(parents=True, exist_ok=True)
     for split, contexts in (("train", data.train_contexts), ("test", data.test_contexts)):
         title = f"{config.method} on {config.task}: {split} contexts"
         plot_policy_paths(

@@ -9,7 +9,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from vigor.plots import MAX_CONTEXTS, colour, draw_traces, grid
+from vigor.plots import MAX_CONTEXTS, colour, draw_traces, grid, save_figure
 from vigor.tasks.box_pusher.scene import BOX_START
 from vigor.tasks.box_pusher.task import BoxPusher, corner_distance
 
@@ -91,8 +91,7 @@ def plot_box_final_poses(
             ax.legend(fontsize=6, loc="upper left")
     fig.suptitle("final box poses (red) and targets (green)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_executed_paths(
@@ -120,8 +119,7 @@ def plot_executed_paths(
     _box_axes(ax, f"planned (solid) vs executed (dotted), {mode} mode")
     ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def final_pose_figures(
