@@ -555,3 +555,17 @@ def test_a_damaged_summary_is_refused_in_one_line(tmp_path, text, problem):
     with pytest.raises(UserError, match=re.escape(problem)) as error:
         run.read_summary()
     assert "summary.json" in str(error.value) and "\n" not in str(error.value)
+
+
+def test_an_unreadable_summary_is_one_line(tmp_path, monkeypatch):
+    """No permission to read it (root reads anything, so the read is made to fail as it would)."""
+    run = RunDirectory(tmp_path / "run")
+    run.path.mkdir()
+    (run.path / "summary.json").write_text("{}")
+
+    def refuse(self, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "read_text", refuse)
+    with pytest.raises(UserError, match="summary.json: cannot read \\(Permission denied\\)"):
+        run.read_summary()

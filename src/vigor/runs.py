@@ -335,6 +335,8 @@ class RunDirectory:
             raise self.damaged("summary.json", f"damaged (larger than {MAX_SUMMARY_BYTES} bytes)")
         try:
             summary = json.loads(file.read_text(), parse_constant=_refuse_constant)
+        except OSError as error:  # no permission, for one
+            raise UserError(f"{file}: cannot read ({error.strerror or error})") from None
         except (ValueError, UnicodeDecodeError, RecursionError):
             raise self.damaged("summary.json", "damaged (not JSON)") from None
         if not isinstance(summary, dict):
