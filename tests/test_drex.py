@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import json
 import math
 
@@ -161,10 +160,11 @@ def test_learned_reward_ranks_heldout_noise_levels() -> None:
     assert result["validation_spearman"] > 0.6
 
 
-def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint() -> None:
+def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint(tmp_path) -> None:
     """A fit interrupted after any epoch and resumed from the state its checkpoint received ends with the
     same networks, generators and results as the uninterrupted fit (reward learning takes hours at the
-    paper's Panda and Box Pusher sizes)."""
+    paper's Panda and Box Pusher sizes). The state goes through a run directory's checkpoint file, whose
+    load refuses non-finite floats: during the warmup no member has a best loss yet (``inf``)."""
     config = dataclasses.replace(
         DiscriminatorConfig(), num_discriminators=2, channels=8, batch_norm=True, dropout=0.2,
         learning_rate=1e-2, batch_size=16, max_epochs=12, warmup=1, patience=2, validation_split=0.2,
@@ -179,7 +179,9 @@ def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint() -> 
     epochs = expected["members"]["epochs"]
     assert max(epochs) < 11 and min(epochs) < max(epochs)  # both stopped early, at different epochs
     for cut in (1, 4, len(saved) - 1):  # during the warmup, after it, and with a member already stopped
-        state = torch.load(_roundtrip(saved[cut - 1]), weights_only=False)
+        run = RunDirectory(tmp_path / f"cut{cut}")
+        run.save_checkpoint({"iteration": 0, "reward_fit": saved[cut - 1]})
+        state = run.load_checkpoint()["reward_fit"]
         resumed = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
         assert resumed.fit(descriptors, levels, resume=state) == expected
         for key, value in full.state_dict()["network"].items():
@@ -189,14 +191,6 @@ def test_reward_learning_resumes_bit_identically_from_an_in_fit_checkpoint() -> 
     with pytest.raises(UserError, match="80 ranked samples, this run has 40"):
         fresh = RankingRewardEnsemble(config, 4, 30, seed=1, device="cpu")
         fresh.fit(descriptors[:40], levels[:40], resume=state)
-
-
-def _roundtrip(state: dict) -> io.BytesIO:
-    """``state`` through ``torch.save``, as a run directory's checkpoint stores it."""
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    buffer.seek(0)
-    return buffer
 
 
 # ------------------------------------------------------------------------------------ run directory

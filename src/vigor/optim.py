@@ -294,9 +294,12 @@ class EarlyStopping:
             self._copy(members, b, snapshot, False)
 
     def state_dict(self) -> dict:
-        """Copies on the CPU (the fit goes on changing its tensors in place)."""
+        """Copies on the CPU (the fit goes on changing its tensors in place). A member without a best
+        snapshot (during the warmup, for one) stores a best loss of 0 for its ``inf``: a checkpoint holds
+        finite floats only (:func:`vigor.runs.checkpoint_problem`), and ``has_best`` says which is which."""
         state = {name: getattr(self, name) for name in ("epoch", "warmup", *self._SAVED_TENSORS)}
         state.update({f"last_{name}": value for name, value in self.last.items()})
+        state["best_loss"] = torch.where(self.has_best, self.best_loss, 0.0)
         state = {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
         state["best_buffers"] = [b.detach().cpu().clone() for b in self.best_buffers]
         return state
@@ -306,6 +309,7 @@ class EarlyStopping:
         self.epoch, self.warmup = state["epoch"], state["warmup"]
         for name in self._SAVED_TENSORS:
             getattr(self, name).copy_(state[name])
+        self.best_loss.copy_(torch.where(self.has_best, self.best_loss, math.inf))
         for name, value in self.last.items():
             value.copy_(state[f"last_{name}"])
         for b, saved in zip(self.best_buffers, state["best_buffers"], strict=True):
