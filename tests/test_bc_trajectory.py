@@ -269,7 +269,9 @@ def test_cli_run_writes_the_run_directory(tmp_path, method, components):
     for split in ("train", "test"):
         assert len(summary[split]["success_rate_per_component"]) == components
         for key in ("success_rate", "distance_to_boundary", "distinct_solutions"):
-            assert key in summary[split]
+            assert key in summary[split] and f"{key}_mean_weights" in summary[split]  # each component's mean
+        assert len(summary[split]["success_rate_per_component_mean_weights"]) == components
+    assert rows[-1]["test/success_rate_mean_weights"] != ""
     for plot in ("train_policies.png", "test_policies.png", "learning_curves.png"):
         assert (out / "plots" / plot).stat().st_size > 1000
     # `vigor evaluate` re-evaluates the checkpoint's policies with the summary's evaluation seed.

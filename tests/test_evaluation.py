@@ -9,6 +9,7 @@ from vigor.evaluation import (
     best_component,
     count_distinct,
     distinct_solutions,
+    evaluate_component_means,
     evaluate_expert,
     evaluate_policies,
     sorted_components,
@@ -68,3 +69,22 @@ def test_policy_evaluation_of_expert_like_components():
     assert summary["distinct_solutions"] == 3.0
     expert = evaluate_expert(task, task.promp.rollout(demos.weights), contexts)
     assert expert["success_rate"] == 1.0 and expert["distinct_solutions"] == 3.0
+
+
+def test_component_means_are_the_rollouts_of_the_means_and_the_limit_of_tight_samples():
+    task = get_task("planar-reacher")
+    generator = torch.Generator().manual_seed(0)
+    D = task.promp.num_params
+    policies = GaussianMixtures.initial(3, 2, D, 1.0, 1.0, generator)
+    contexts = task.sample_contexts(3, np.random.default_rng(0))
+    means = evaluate_component_means(task, policies, contexts)
+    trajectories = task.trajectories(policies.means.reshape(-1, D))
+    direct = task.metrics(trajectories, torch.as_tensor(contexts).repeat_interleave(2, dim=0))
+    for name, values in direct.items():
+        np.testing.assert_array_equal(means.component_metrics[name], values.reshape(3, 2).numpy())
+    assert means.mean_paths.shape == (3, 2, task.num_steps, 2) and means.sample_paths.shape[2] == 1
+    # samples from (nearly) zero covariance are the means: the sampled evaluation agrees
+    tight = GaussianMixtures(policies.means, policies.chols * 1e-12)
+    sampled = evaluate_policies(task, tight, contexts, 4, generator)
+    for name, values in means.component_metrics.items():
+        np.testing.assert_allclose(sampled.component_metrics[name], values, atol=1e-9)

@@ -33,8 +33,9 @@ class PolicyEvaluation:
         sample_paths: ``[C, K, S, T, P]`` the samples' end-effector paths (for plots).
         variants: the same policies evaluated another way, by suffix: the state-action methods report
             their mean-action and their sampled-action episodes side by side (``sampled``,
-            ``mean_action``); ``summary.json`` and ``metrics.csv`` hold each variant's entries with the
-            suffix (``success_rate_sampled``, ...).
+            ``mean_action``), the trajectory BC methods each component's mean weights beside its
+            samples (``mean_weights``); ``summary.json`` and ``metrics.csv`` hold each variant's entries
+            with the suffix (``success_rate_sampled``, ...).
     """
 
     component_metrics: dict[str, np.ndarray]
@@ -59,6 +60,24 @@ def evaluate_policies(
     component_metrics = {k: v.reshape(C, K, num_samples).mean(-1).numpy() for k, v in metrics.items()}
     paths = task.end_effector_path(trajectories).reshape(C, K, num_samples, task.num_steps, -1).numpy()
     return PolicyEvaluation(component_metrics, paths.mean(axis=2), paths)
+
+
+def evaluate_component_means(
+    task: Task, policies: GaussianMixtures, contexts: np.ndarray
+) -> PolicyEvaluation:
+    """Roll out every component's mean (one deterministic movement per component): ``component_metrics``
+    are that rollout's metrics, ``mean_paths`` its path and ``sample_paths`` ``[C, K, 1, T, P]`` the same.
+
+    Args:
+        policies: ``C`` mixtures; contexts: ``[C, c]``.
+    """
+    C, K, D = policies.means.shape
+    trajectories = task.trajectories(policies.means.reshape(-1, D))
+    repeated = torch.as_tensor(contexts, dtype=torch.float64).repeat_interleave(K, dim=0)
+    metrics = task.metrics(trajectories, repeated)
+    component_metrics = {k: v.reshape(C, K).numpy() for k, v in metrics.items()}
+    paths = task.end_effector_path(trajectories).reshape(C, K, task.num_steps, -1).numpy()
+    return PolicyEvaluation(component_metrics, paths, paths[:, :, None])
 
 
 def evaluation_bytes(task: Task, num_contexts: int, num_components: int, num_samples: int) -> int:
@@ -165,10 +184,17 @@ def evaluation_generator(seed: int, iteration: int) -> torch.Generator:
 
 
 def evaluate_splits(
-    task: Task, policies: GaussianMixtures, data: ExperimentData, num_samples: int, seed: int, iteration: int
+    task: Task,
+    policies: GaussianMixtures,
+    data: ExperimentData,
+    num_samples: int,
+    seed: int,
+    iteration: int,
+    component_means: bool = False,
 ) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
     """Evaluate the train and test policies (``policies`` holds the train contexts first, then the test
-    ones) with ``num_samples`` samples per component, drawn from the generator of ``(seed, iteration)``.
+    ones) with ``num_samples`` samples per component, drawn from the generator of ``(seed, iteration)``;
+    with ``component_means`` also every component's mean, as the ``mean_weights`` variant.
 
     Returns:
         The ``metrics.csv`` columns (``train/...``, ``test/...``) and the evaluation of each split.
@@ -176,14 +202,22 @@ def evaluate_splits(
     evaluation = evaluate_policies(
         task, policies, data.contexts, num_samples, evaluation_generator(seed, iteration)
     )
+    means = evaluate_component_means(task, policies, data.contexts) if component_means else None
     Ct = len(data.train_contexts)
     row: dict[str, float] = {}
     splits = {}
     for split, part in (("train", slice(0, Ct)), ("test", slice(Ct, None))):
-        splits[split] = PolicyEvaluation(
-            {k: v[part] for k, v in evaluation.component_metrics.items()},
-            evaluation.mean_paths[part],
-            evaluation.sample_paths[part],
-        )
+        splits[split] = _part(evaluation, part)
+        if means is not None:
+            splits[split].variants["mean_weights"] = _part(means, part)
         row.update(split_row(split, task, splits[split]))
     return row, splits
+
+
+def _part(evaluation: PolicyEvaluation, contexts: slice) -> PolicyEvaluation:
+    """The evaluation of some of the contexts (without variants)."""
+    return PolicyEvaluation(
+        {k: v[contexts] for k, v in evaluation.component_metrics.items()},
+        evaluation.mean_paths[contexts],
+        evaluation.sample_paths[contexts],
+    )

@@ -46,7 +46,7 @@ import torch
 
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
-from vigor.evaluation import evaluation_bytes
+from vigor.evaluation import PolicyEvaluation, evaluate_splits, evaluation_bytes
 from vigor.methods.driver import Method
 from vigor.optim import Adam, EarlyStopping
 from vigor.policy.gmm import GaussianMixtures
@@ -278,6 +278,15 @@ class TrajectoryBC(Method):
 
     def policies(self) -> GaussianMixtures:
         return self.trainer.policies(self.contexts)
+
+    def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
+        """Samples of every component (the headline, as for VIGOR) and, as the original also logged, each
+        component's mean weights (``*_mean_weights``): a wide fitted Gaussian can hide a mean that works."""
+        config = self.config
+        samples = config.evaluation.samples_per_component
+        return evaluate_splits(
+            self.task, self.policies(), self.data, samples, config.seed, iteration, component_means=True
+        )
 
     def state_dict(self) -> dict:
         return {
