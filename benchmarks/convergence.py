@@ -15,7 +15,7 @@ import statistics
 from pathlib import Path
 
 from vigor.config import TrainingConfig
-from vigor.methods.driver import converged_at
+from vigor.methods.stopping import converged_at
 from vigor.runs import RunDirectory
 
 

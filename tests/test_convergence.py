@@ -10,7 +10,7 @@ import pytest
 
 from vigor.config import TrainingConfig
 from vigor.methods import METHODS
-from vigor.methods.driver import converged, converged_at
+from vigor.methods.stopping import converged, converged_at
 from vigor.runner import resolve_config, train
 from vigor.testing import QUICK_VIGOR, check_method
 

@@ -128,7 +128,7 @@ class TrainingConfig(Section):
     ``converged`` reads only train-context metrics of the evaluated iterations (``train/success_rate``,
     ``train/distinct_solutions``, each larger-is-better): the run stops after iteration ``i`` when neither
     reached a new best by more than ``tolerance`` in the last ``window`` iterations, and ``i + 1 >=
-    min_iterations``; ``iterations`` stays the maximum (:func:`vigor.methods.driver.converged_at`).
+    min_iterations``; ``iterations`` stays the maximum (:mod:`vigor.methods.stopping`).
     """
 
     stop: Literal["fixed", "converged"] = "fixed"

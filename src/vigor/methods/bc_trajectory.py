@@ -46,7 +46,7 @@ import torch
 
 from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
-from vigor.evaluation import PolicyEvaluation, evaluate_splits, evaluation_bytes
+from vigor.evaluation import evaluation_bytes
 from vigor.methods.driver import Method
 from vigor.optim import Adam, EarlyStopping
 from vigor.policy.gmm import GaussianMixtures
@@ -224,6 +224,9 @@ class TrajectoryBC(Method):
 
     name = "bc-t"
     progress_unit = "epochs"
+    # As the original logged: beside the sampled headline, each component's mean weights, since a wide
+    # fitted Gaussian can hide a mean that works (docs/decisions.md, "Trajectory BC: what is evaluated").
+    component_means = True
 
     def setup(self) -> None:
         config, task = self.config, self.task
@@ -278,15 +281,6 @@ class TrajectoryBC(Method):
 
     def policies(self) -> GaussianMixtures:
         return self.trainer.policies(self.contexts)
-
-    def evaluate(self, iteration: int) -> tuple[dict[str, float], dict[str, PolicyEvaluation]]:
-        """Samples of every component (the headline, as for VIGOR) and, as the original also logged, each
-        component's mean weights (``*_mean_weights``): a wide fitted Gaussian can hide a mean that works."""
-        config = self.config
-        samples = config.evaluation.samples_per_component
-        return evaluate_splits(
-            self.task, self.policies(), self.data, samples, config.seed, iteration, component_means=True
-        )
 
     def state_dict(self) -> dict:
         return {

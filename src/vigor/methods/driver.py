@@ -9,9 +9,9 @@ everything else, the same for every method:
    checkpoint is restored into it, and rows written after that checkpoint are dropped;
 2. an optional one-off phase (:meth:`Method.prepare`, e.g. EM+D-REX's reward learning);
 3. iterations of :meth:`Method.update` until :meth:`Method.finished` (or, with ``training.stop:
-   converged``, until the train contexts' metrics stop improving, :func:`converged`), each followed by an
-   evaluation of the train and test policies (every ``evaluation.every`` iterations and after the last), a
-   row of ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
+   converged``, until the train contexts' metrics stop improving, :mod:`~vigor.methods.stopping`), each
+   followed by an evaluation of the train and test policies (every ``evaluation.every`` iterations and
+   after the last), a row of ``metrics.csv`` and of ``timings.csv``, a checkpoint and a progress report;
 4. ``summary.json`` and the plots of the final policies.
 
 A checkpoint is the method's :meth:`Method.state_dict` plus the driver's own entries (:data:`DRIVER_ENTRIES`:
@@ -24,20 +24,20 @@ a damaged file, in one line, as is a ``ValueError`` of the method's own :meth:`~
 
 from __future__ import annotations
 
-import math
 import signal
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, ClassVar
 
 import torch
 
-from vigor.config import Config, TrainingConfig
+from vigor.config import Config
 from vigor.demos.split import ExperimentData
 from vigor.errors import RunInterrupted, UserError, writing
 from vigor.evaluation import PolicyEvaluation, evaluate_expert, evaluate_splits, split_summary
+from vigor.methods.stopping import converged
 from vigor.plots import plot_learning_curves, plot_policy_paths
 from vigor.policy.gmm import GaussianMixtures
 from vigor.runs import RunDirectory
@@ -89,11 +89,14 @@ class Method(ABC):
         tables: the CSV tables the method writes into the run directory beside ``metrics.csv`` and
             ``timings.csv`` (EM+D-REX's ``reward_learning.csv``); the driver checks them, with those two,
             before the run starts.
+        component_means: whether the default :meth:`evaluate` also rolls out every component's mean
+            weights (the ``*_mean_weights`` variant beside the sampled headline).
     """
 
     name: ClassVar[str]
     progress_unit: ClassVar[str] = "iterations"
     tables: ClassVar[tuple[str, ...]] = ()
+    component_means: ClassVar[bool] = False
 
     def __init__(self, config: Config, task: Task, data: ExperimentData) -> None:
         self.config, self.task, self.data = config, task, data
@@ -119,9 +122,8 @@ class Method(ABC):
         policies = self.policies()
         if policies is None:
             raise NotImplementedError(f"{self.name} has no ProMP policies: it must override evaluate")
-        config = self.config
-        samples = config.evaluation.samples_per_component
-        return evaluate_splits(self.task, policies, self.data, samples, config.seed, iteration)
+        samples, seed = self.config.evaluation.samples_per_component, self.config.seed
+        return evaluate_splits(self.task, policies, self.data, samples, seed, iteration, self.component_means)
 
     @abstractmethod
     def state_dict(self) -> dict[str, Any]:
@@ -167,45 +169,6 @@ class Method(ABC):
     def summary_extras(self) -> dict[str, Any]:
         """Entries the method adds to ``summary.json``."""
         return {}
-
-
-# ---------------------------------------------------------------------------------------------- stopping
-#: The train-context metrics that ``training.stop: converged`` watches (both larger-is-better).
-CONVERGENCE_METRICS = ("train/success_rate", "train/distinct_solutions")
-
-
-def converged(rows: Sequence[Mapping[str, Any]], training: TrainingConfig) -> bool:
-    """Whether a run whose ``metrics.csv`` rows so far are ``rows`` (numbers or their text) stops now by
-    ``training`` (:class:`~vigor.config.TrainingConfig`): with ``stop: converged``, the last row is an
-    evaluated iteration ``i`` with ``i + 1 >= min_iterations``, and no metric of
-    :data:`CONVERGENCE_METRICS` rose above its best before the last ``window`` iterations by more than
-    ``tolerance`` within them. No test-context metric is read. A run that logs none of the metrics only
-    stops by its ``iterations``."""
-    if training.stop != "converged" or not rows:
-        return False
-    last = int(float(rows[-1]["iteration"]))
-    if last + 1 < training.min_iterations or rows[-1].get(CONVERGENCE_METRICS[0]) in (None, ""):
-        return False
-    for metric in CONVERGENCE_METRICS:
-        values = [
-            (int(float(row["iteration"])), float(row[metric]))
-            for row in rows
-            if row.get(metric) not in (None, "")
-        ]
-        before = [v for i, v in values if i <= last - training.window and math.isfinite(v)]
-        recent = [v for i, v in values if i > last - training.window and math.isfinite(v)]
-        if not before or (recent and max(recent) > max(before) + training.tolerance):
-            return False
-    return True
-
-
-def converged_at(rows: Sequence[Mapping[str, Any]], training: TrainingConfig) -> int | None:
-    """The iteration after which :func:`converged` stops a run whose rows are ``rows`` (None: never): what
-    the rule would have saved on a run that ran its fixed ``iterations`` (benchmarks/convergence.py)."""
-    for end in range(1, len(rows) + 1):
-        if converged(rows[:end], training):
-            return int(float(rows[end - 1]["iteration"]))
-    return None
 
 
 # ---------------------------------------------------------------------------------------------- driver
