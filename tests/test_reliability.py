@@ -265,7 +265,7 @@ def test_a_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
 
     def open_on_full_disk(file, mode="r", *args, **kwargs):
         handle = open(file, mode, *args, **kwargs)
-        if str(file).endswith(".state.pt.tmp"):
+        if Path(file).name.startswith(".state.pt.") and str(file).endswith(".tmp"):
             calls["checkpoints"] += 1
             if calls["checkpoints"] == 3:  # the third checkpoint finds the disk full
                 return FullDisk(handle)

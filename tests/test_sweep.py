@@ -3,6 +3,7 @@ recorded) and the Slurm launcher against a real single-node cluster (scripts/loc
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import json
@@ -16,12 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
+from vigor.errors import UserError
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec, shipped_specs
 from vigor.machine import available_cores
-from vigor.runs import RunDirectory
+from vigor.runs import RunBusy, RunDirectory
 
 SMALL_VIGOR = [
     "policy.samples_per_component=400", "evaluation.samples_per_component=10", "data.num_train_contexts=3",
@@ -329,7 +332,7 @@ def _job_log(spec, job_id: str) -> str:
     return "".join(p.read_text() for p in (spec.out / ".sweep" / "slurm").rglob(f"{job_id}_*_log.*"))
 
 
-def test_slurm_sweep_survives_a_preemption(tmp_path):
+def test_slurm_sweep_survives_a_preemption(tmp_path, monkeypatch):
     reason = _slurm_available()
     if reason:
         pytest.skip(reason)
@@ -337,6 +340,7 @@ def test_slurm_sweep_survives_a_preemption(tmp_path):
 
     path = write_spec(tmp_path, vigor_iterations=20)
     spec = load_spec(path)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the submitting shell's, which sbatch passes on
     jobs = slurm.submit_slurm(spec, slurm.slurm_settings(spec, {"mem_gb": 2, "time_min": 20}))
     assert len(jobs) == 4
     victim, job = spec.runs[0], jobs[0]
@@ -352,6 +356,8 @@ def test_slurm_sweep_survives_a_preemption(tmp_path):
     subprocess.run(["scontrol", "update", f"JobId={job.job_id}", "StartTime=now"], capture_output=True)
     _wait_for(lambda: set(sweeps.states(spec).values()) == {"done"}, 300, "every run")
     assert 3 <= stopped_rows < 20
+    # each job ran with its cpus_per_task (1) as threads, not the submitting shell's OMP_NUM_THREADS
+    assert {RunDirectory(run.directory).read_summary()["threads"] for run in spec.runs} == {1}
 
     reference = load_spec(path, tmp_path / "uninterrupted")
     sweeps.execute(reference.out, reference.runs[0])
@@ -386,12 +392,105 @@ def test_box_pusher_figures_9_and_10_from_a_sweep(tmp_path):
     assert missing.returncode == 2 and "no VIGOR or EM+D-REX run" in missing.stderr
 
 
-def test_a_run_another_process_holds_is_left_to_it(tmp_path):
+@contextlib.contextmanager
+def held_by_another_process(directory: Path, seconds: float = 120.0):
+    """A run directory's lock held by another process (as another sweep's worker holds it) for at most
+    ``seconds``, or until the block ends."""
+    directory.mkdir(parents=True, exist_ok=True)
+    code = (
+        "import fcntl, sys, time\nf = open(sys.argv[1], 'a')\nfcntl.flock(f, fcntl.LOCK_EX)\n"
+        "print('held', flush=True)\ntime.sleep(float(sys.argv[2]))"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code, str(directory / ".lock"), str(seconds)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        yield holder
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_run_another_process_holds_is_left_to_it(tmp_path, monkeypatch):
     spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
     run = spec.runs[2]
-    with RunDirectory(run.directory).lock():  # as another sweep's worker would hold it
+    with held_by_another_process(run.directory):
         assert sweeps.run_state(spec.out, run) == "running"
         assert run not in sweeps.todo(spec)
         assert sweeps.execute(spec.out, run) == "running elsewhere"
+        # a sweep that listed the run as to do just before the other process took it: its worker finds
+        # the lock taken, leaves the run, and the sweep reports that rather than "finished"
+        monkeypatch.setattr(sweeps, "todo", lambda spec, known=None: [run])
+        assert sweeps.run_local(spec, jobs=1) == {run.id: "running elsewhere"}
     assert sweeps.read_failure(spec.out, run) is None
     assert sweeps.run_state(spec.out, run) == "pending"
+
+
+def test_the_lock_waits_out_a_status_test_but_not_a_run(tmp_path):
+    """`vigor sweep status` takes a run's lock for a moment (sweeps.is_locked): an attempt starting then
+    waits for it, where a run holding it is another process's to finish."""
+    directory = RunDirectory(tmp_path / "run")
+    with held_by_another_process(directory.path, seconds=0.3):
+        with pytest.raises(RunBusy, match="another vigor process"):
+            with directory.lock():
+                pass
+        started = time.monotonic()
+        with directory.lock(patience_s=30):
+            assert 0.05 < time.monotonic() - started < 20
+            assert not sweeps.is_locked(directory.path)  # this process's own hold is no other's run
+
+
+def test_an_attempt_replaces_the_failure_record_of_the_last(tmp_path, monkeypatch):
+    """A failure record always describes the last attempt: an attempt removes the old one before it
+    trains, and the launcher writes one for a worker that ended before it could record its own."""
+    spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
+    run = spec.runs[2]
+    sweeps.record_failure(spec.out, run, "an earlier attempt's error")
+
+    def crash(config, directory, resume=False):
+        assert sweeps.read_failure(spec.out, run) is None  # removed before the training starts
+        raise RuntimeError("this attempt's error")
+
+    monkeypatch.setattr("vigor.runner.train", crash)
+    with pytest.raises(RuntimeError):
+        sweeps.attempt_in_process(spec.out, run)
+    assert sweeps.read_failure(spec.out, run)["error"].startswith("RuntimeError: this attempt's error")
+
+    sweeps.record_failure(spec.out, run, "an earlier attempt's error")
+    monkeypatch.setattr(sweeps, "todo", lambda spec, known=None: [run])
+    monkeypatch.setattr(
+        sweeps, "worker_command", lambda spec, run: [sys.executable, "-c", "raise SystemExit(9)"]
+    )
+    assert sweeps.run_local(spec, jobs=1) == {run.id: "failed (exit status 9)"}
+    record = sweeps.read_failure(spec.out, run)
+    assert record["error"] == "the worker ended with exit status 9" and record["returncode"] == 9
+
+
+def test_a_slurm_job_takes_its_threads_from_its_cpus_and_records_a_run_it_cannot_find(tmp_path, monkeypatch):
+    """sbatch passes the submitting shell's environment on: a job's threads are its cpus_per_task
+    whatever OMP_NUM_THREADS that shell had, and a job whose run the edited spec no longer holds leaves a
+    failure record (not a run that looks pending forever)."""
+    from vigor.experiments import slurm
+
+    spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
+    run = spec.runs[2]
+    RunDirectory(run.directory).write_config(run.config())
+    (run.directory / "summary.json").write_text(
+        json.dumps({s: {"success_rate": 1.0, "success_rate_per_component": [1.0]} for s in ("train", "test")})
+    )
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setenv("SLURM_CPUS_PER_TASK", "2")
+    before = torch.get_num_threads()
+    try:
+        assert slurm.SweepJob(spec.file, spec.out, run.id)() == "skipped"
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    gone = "planar-reacher/vigor/default/seed7"
+    with pytest.raises(UserError, match="has no run planar-reacher/vigor/default/seed7"):
+        slurm.SweepJob(spec.file, spec.out, gone)()
+    assert "has no run" in json.loads(sweeps.failure_file(spec.out, gone).read_text())["error"]
+    assert any(line.startswith("export OMP_NUM_THREADS=") for line in slurm.JOB_SETUP)

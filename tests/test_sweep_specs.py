@@ -286,6 +286,14 @@ DAMAGED = {
         "summary.json",
         json.dumps({**SUMMARY, "test": {"success_rate": 0.5, "success_rate_per_component": ["a"]}}),
     ),
+    "an empty per-component list": (
+        "summary.json",
+        json.dumps({**SUMMARY, "test": {"success_rate": 0.5, "success_rate_per_component": []}}),
+    ),
+    "a list where a number belongs": (
+        "summary.json",
+        json.dumps({**SUMMARY, "train": {**SPLIT, "distance_to_center": [0.1, 0.2]}}),
+    ),
     "a failure record list": ("failure", "[1]"),
     "a failure record of no JSON": ("failure", "{oops"),
     "a failure record without an error": ("failure", '{"returncode": 1}'),
@@ -375,3 +383,75 @@ def test_each_variant_of_a_sweep_is_its_own_bar(tmp_path):
     assert float(rows["default"]["mean"]) == pytest.approx(0.25)
     assert float(rows["wide"]["mean"]) == pytest.approx(0.65)
     assert all(row["runs_done"] == "2" and row["method"] == "bc-t" for row in rows.values())
+
+
+def test_a_done_run_without_a_panels_metric_is_missing_from_that_bar(tmp_path):
+    """Figure 11's Box Pusher panel of the train distance to target counts a done run that lacks the
+    metric as missing, as it counts a run that is not done: never silently left out of the bar."""
+    spec = load_spec(write_spec(tmp_path, grid={"tasks": ["box-pusher"]}))
+    test = {"success_rate": 0.5, "success_rate_per_component": [0.5]}
+    without = {"success_rate": 1.0, "success_rate_per_component": [1.0]}
+    fake_done(spec.runs[0], {"train": {**without, "distance_to_target": 0.02}, "test": test})
+    fake_done(spec.runs[1], {"train": without, "test": test})  # a done run without the panel's metric
+    sweeps.record_spec(spec)
+    code, output = invoke("reproduce", "figure11", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "f"))
+    assert code == 0, output
+    with (tmp_path / "f" / "figure11.csv").open() as handle:
+        rows = {row["metric"]: row for row in csv.DictReader(handle) if row["metric"]}
+    assert (rows["success_rate"]["runs_done"], rows["success_rate"]["runs_missing"]) == ("2", "0")
+    distance = rows["distance_to_target"]
+    assert (distance["runs_done"], distance["runs_missing"]) == ("1", "1")
+    assert float(distance["mean"]) == pytest.approx(0.02)
+
+
+def test_a_spec_that_no_longer_resolves_is_its_error_not_stale_runs(tmp_path):
+    """Done runs of a spec edited to a bad override: ``sweep status`` says what is wrong with the spec
+    (naming it) rather than calling the runs stale, which would ask the user to remove valid results."""
+    path = write_spec(tmp_path)
+    spec = load_spec(path)
+    for run in spec.runs:
+        fake_done(run)
+    values = yaml.safe_load(path.read_text())
+    values["grids"][0]["set"] = ["bc.num_componentz=3"]
+    path.write_text(yaml.safe_dump(values))
+    code, output = invoke("sweep", "status", str(path))
+    line = assert_one_line_error(code, output, str(path), "planar-reacher/bc-t/default", "num_componentz")
+    assert "stale" not in line
+
+
+def test_sweeps_sharing_an_output_root_each_draw_their_own_spec(tmp_path):
+    """Two specs run under one root (Figures 6 and 11 have different tasks, so different folders): the
+    root records both, and a figure draws the spec of its name, not whichever ran last."""
+    first = load_spec(write_spec(tmp_path))
+    values = yaml.safe_load(first.file.read_text())
+    second_file = tmp_path / "figure11.yaml"
+    second_file.write_text(
+        yaml.safe_dump({**values, "name": "figure11", "grids": [{**GRID, "tasks": ["box-pusher"]}]})
+    )
+    second = load_spec(second_file)
+    assert second.out == first.out
+    sweeps.record_spec(first)
+    assert (
+        sweeps.recorded_spec(first.out, "figure6") == first.file.resolve()
+    )  # the only one: whatever its name
+    sweeps.record_spec(second)
+    sweeps.record_spec(second)  # again: recorded once
+    assert len(json.loads((sweeps.bookkeeping(first.out) / "sweep.json").read_text())["specs"]) == 2
+    assert sweeps.recorded_spec(first.out, "figure11") == second_file.resolve()
+    assert sweeps.recorded_spec(first.out, "small") == first.file.resolve()
+    with pytest.raises(UserError, match="2 specs ran under") as error:
+        sweeps.recorded_spec(first.out, "figure6")
+    assert "\n" not in str(error.value)
+    for run in second.runs:
+        fake_done(run)
+    code, output = invoke(
+        "reproduce", "figure11", "--sweep-dir", str(first.out), "--out", str(tmp_path / "f")
+    )
+    assert code == 0, output
+    with (tmp_path / "f" / "figure11.csv").open() as handle:
+        assert {row["task"] for row in csv.DictReader(handle) if row["task"]} == {"box-pusher"}
+    # the one-spec record of earlier versions still names its spec
+    (sweeps.bookkeeping(first.out) / "sweep.json").write_text(
+        json.dumps({"spec": str(first.file), "name": "small"})
+    )
+    assert sweeps.recorded_spec(first.out, "figure6") == first.file

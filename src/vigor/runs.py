@@ -33,6 +33,8 @@ import math
 import os
 import pickle
 import re
+import tempfile
+import time
 import warnings
 import zipfile
 from collections.abc import Callable, Iterator
@@ -136,6 +138,15 @@ def _is_number(text: str) -> bool:
     return True
 
 
+class RunBusy(UserError):
+    """Another process holds the run's lock (:meth:`RunDirectory.lock`)."""
+
+
+def holds_lock(path: str | Path) -> bool:
+    """Whether this process holds the lock of the run directory ``path``."""
+    return str(Path(path).resolve()) in _HELD_LOCKS
+
+
 class RunDirectory:
     """Files of one run under ``path``."""
 
@@ -159,9 +170,10 @@ class RunDirectory:
 
     # ------------------------------------------------------------------ lock
     @contextmanager
-    def lock(self) -> Iterator[None]:
-        """Hold the run's lock while the block runs (re-entrant within a process); ``UserError`` when
-        another process holds it."""
+    def lock(self, patience_s: float = 0.0) -> Iterator[None]:
+        """Hold the run's lock while the block runs (re-entrant within a process); :class:`RunBusy` when
+        another process holds it for longer than ``patience_s`` seconds (a sweep's status test holds it
+        for microseconds, :func:`vigor.experiments.sweep.is_locked`)."""
         with writing(self.path):
             self.path.mkdir(parents=True, exist_ok=True)
         key = str(self.path.resolve())
@@ -171,10 +183,17 @@ class RunDirectory:
         with writing(self.path / LOCK):
             handle = open(self.path / LOCK, "a")
         with handle:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                raise UserError(f"{self.path}: another vigor process is running in this directory") from None
+            give_up = time.monotonic() + patience_s
+            while True:
+                try:
+                    fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except OSError:
+                    if time.monotonic() >= give_up:
+                        raise RunBusy(
+                            f"{self.path}: another vigor process is running in this directory"
+                        ) from None
+                    time.sleep(0.02)
             _HELD_LOCKS.add(key)
             try:
                 yield
@@ -345,26 +364,38 @@ class RunDirectory:
 
     # ------------------------------------------------------------------ writing
     def _write_atomically(self, target: Path, data: bytes | memoryview) -> None:
-        """Write to a temporary file, flush it and its folder to disk, then rename over ``target``."""
-        temporary = target.with_name(f".{target.name}.tmp")
         try:
-            with open(temporary, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(temporary, target)
-            folder = os.open(target.parent, os.O_RDONLY)
-            try:
-                os.fsync(folder)
-            finally:
-                os.close(folder)
+            write_atomically(target, data)
         except OSError as error:
-            temporary.unlink(missing_ok=True)
             raise self._write_failed(target, error) from None
 
     def _write_failed(self, file: Path, error: OSError) -> UserError:
         intact = f"the last checkpoint is intact, {self.resume_hint()}"
         return UserError(f"{file}: cannot write ({write_problem(error)}); {intact}")
+
+
+def write_atomically(target: Path, data: bytes | memoryview) -> None:
+    """Write to a temporary file beside ``target``, flush it and its folder to disk, then rename it over
+    ``target``: a reader sees the old file or the new one, never a part (``OSError`` when it fails, with
+    ``target`` untouched and the temporary file removed)."""
+    # a fresh name per writer, so that two processes writing one file never share a temporary file
+    descriptor, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    os.close(descriptor)
+    temporary = Path(name)
+    try:
+        with open(temporary, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, target)
+        folder = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+    except OSError:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def _format(value: Any) -> Any:

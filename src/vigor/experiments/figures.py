@@ -86,13 +86,15 @@ def figure_names() -> list[str]:
 def reproduce(name: str, sweep_dir: Path | None = None, out: Path | None = None) -> Figure:
     """Draw figure ``name`` from the runs a sweep made under ``sweep_dir`` (default: the shipped spec's
     output root) into ``out`` (default ``<sweep dir>/figures``). The runs are those of the spec that made
-    the sweep (noted in ``<sweep dir>/.sweep/sweep.json``; e.g. a copy of ``figure6`` on human data), else
-    the shipped spec's."""
+    the sweep (noted in ``<sweep dir>/.sweep/sweep.json``; e.g. a copy of ``figure6`` on human data; where
+    several specs ran there, the one named ``name``), else the shipped spec's."""
     drawer = _drawer(name)
     if drawer is None:
         raise UserError(f"no figure {name!r}; choose from {', '.join(figure_names())}")
-    made_by = recorded_spec(Path(sweep_dir)) if sweep_dir is not None else None
-    spec = load_spec(made_by or FIGURE_SPECS.get(name, name), sweep_dir)
+    shipped = FIGURE_SPECS.get(name, name)
+    root = Path(sweep_dir) if sweep_dir is not None else load_spec(shipped, resolve=False).out
+    made_by = recorded_spec(root, shipped)
+    spec = load_spec(made_by, root) if made_by is not None else load_spec(shipped, sweep_dir)
     folder = Path(out) if out is not None else spec.out / "figures"
     done = summaries(spec)
     # an empty chart with exit status 0 would hide a wrong folder (looked for only when nothing is done)
@@ -177,12 +179,10 @@ def draw_method_comparison(spec: SweepSpec, done: dict[str, dict], figure: Figur
             runs = groups[(task, method, variant)]
             for key, mode in _modes(done, runs, split, metric):
                 labels.append(_label(method, variant) + (f"\n{mode}" if mode else ""))
-                values = [
-                    _number(done[run.id][split][key])
-                    for run in runs
-                    if key in done.get(run.id, {}).get(split, {})
-                ]
-                row = _method_bar(ax, len(labels) - 1, values, runs, done, method, mode == "sampled")
+                # a done run without the metric is missing from the bar too, never silently dropped
+                have = {run.id: done[run.id] for run in runs if key in done.get(run.id, {}).get(split, {})}
+                values = [_number(summary[split][key]) for summary in have.values()]
+                row = _method_bar(ax, len(labels) - 1, values, runs, have, method, mode == "sampled")
                 rows.append({"task": task, "method": method, "variant": variant, "split": split,
                              "metric": key, **row})  # fmt: skip
         ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=8)
@@ -214,7 +214,8 @@ def _method_bar(
     ax, x: int, values: list[float], runs: list[SweepRun], done: dict, method: str, hatched: bool
 ) -> dict:  # noqa: ANN001 - an Axes
     """One bar of Figures 6 and 11 at ``x``: the mean of ``values`` over seeds, their standard deviation,
-    every seed as a dot, and how many of ``runs`` are missing; returns the CSV row's numbers."""
+    every seed as a dot, and how many of ``runs`` are missing (not in ``done``, the runs that gave a value);
+    returns the CSV row's numbers."""
     absent = [run.id for run in runs if run.id not in done]
     mean = statistics.mean(values) if values else float("nan")
     spread = statistics.stdev(values) if len(values) > 1 else 0.0

@@ -22,11 +22,19 @@ from typing import Any
 
 from vigor.errors import RunInterrupted, UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
-from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_spec, todo
+from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_failure, record_spec, todo
+from vigor.machine import available_cores
 from vigor.runtime import configure_threads
 
 #: Defaults of the Slurm settings (a spec's ``slurm`` mapping and the command line override them).
 SLURM_DEFAULTS = {"time_min": 240, "mem_gb": 8, "cpus_per_task": 1, "array_parallelism": 256}
+#: The job script's lines before the run (submitit's ``slurm_setup``): OpenMP's threads from the job's
+#: CPUs, and passive waiting unless the user chose a policy (vigor.machine.wait_passively), both set before
+#: Python starts.
+JOB_SETUP = [
+    'export OMP_NUM_THREADS="${SLURM_CPUS_PER_TASK:-1}" MKL_NUM_THREADS="${SLURM_CPUS_PER_TASK:-1}"',
+    'export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"',
+]
 #: The signal submitit asks Slurm to send before the time limit; set before submitit is imported.
 PREEMPT_SIGNAL = "USR1"
 
@@ -43,9 +51,19 @@ class SweepJob:
         self.spec_file, self.out, self.run_id = Path(spec_file), Path(out), run_id
 
     def __call__(self) -> str:
-        configure_threads()  # the job's cpus_per_task (vigor.machine.available_cores)
-        spec = load_spec(self.spec_file, self.out)
-        run = next(run for run in spec.runs if run.id == self.run_id)
+        # the job's cpus_per_task, whatever OMP_NUM_THREADS the submitting shell exported (sbatch passes
+        # the submitter's environment on; the job script also sets it, :data:`JOB_SETUP`)
+        configure_threads(available_cores())
+        try:
+            spec = load_spec(self.spec_file, self.out)
+            run = next((run for run in spec.runs if run.id == self.run_id), None)
+            if run is None:
+                raise UserError(
+                    f"{spec.file}: has no run {self.run_id} (was the spec changed after submission?)"
+                )
+        except UserError as error:  # recorded, so that `vigor sweep status` shows it (not a pending run)
+            record_failure(self.out, self.run_id, str(error))
+            raise
         try:
             return attempt_in_process(spec.out, run)
         except RunInterrupted:
@@ -92,6 +110,7 @@ def submit_slurm(spec: SweepSpec, settings: dict[str, Any], runs: list[SweepRun]
         "cpus_per_task": settings["cpus_per_task"],
         "slurm_array_parallelism": settings["array_parallelism"],
         "name": f"vigor-{spec.name}",
+        "slurm_setup": JOB_SETUP,
     }
     if settings.get("partition"):
         parameters["slurm_partition"] = settings["partition"]

@@ -83,6 +83,7 @@ class RunGroup:
     Attributes:
         task, method, demos, overrides: what every run of the group shares.
         label: ``task/method/variant`` of its first run (errors name it).
+        source: the spec file (errors name it; "" for a group made outside a spec).
         config_texts: texts of run directories' ``config.yaml`` (the seed line masked) that were checked to
             hold this group's config (:func:`vigor.experiments.sweep.same_config` fills it).
     """
@@ -92,6 +93,7 @@ class RunGroup:
     demos: str
     overrides: tuple[str, ...]
     label: str
+    source: str = ""
     config_texts: set[bytes] = field(default_factory=set)
 
     def config(self, seed: int) -> Config:
@@ -103,8 +105,13 @@ class RunGroup:
     @cached_property
     def values(self) -> dict[str, Any]:
         """The resolved config as plain values (of seed 0), resolved once: the packaged files and the spec
-        do not change while a sweep runs. Shared by the group's runs: never modify it."""
-        return self.config(0).to_dict()
+        do not change while a sweep runs. Shared by the group's runs: never modify it. ``UserError`` naming
+        the spec file and the group when it does not resolve."""
+        try:
+            return self.config(0).to_dict()
+        except UserError as error:
+            where = f"{self.source}: {self.label}" if self.source else self.label
+            raise UserError(f"{where}: {error}") from None
 
 
 @dataclass(frozen=True)
@@ -247,12 +254,9 @@ def load_spec(name_or_path: str | Path, out: Path | str | None = None, resolve: 
         raise UserError(
             f"{where}: {total} runs, more than the {MAX_RUNS} a sweep may hold; split it into several specs"
         )
-    runs, groups = expand(grids, root)
+    runs, groups = expand(grids, root, where)
     for group in groups if resolve else ():
-        try:
-            group.values  # noqa: B018 - resolves (and checks) the config of the group's runs once
-        except UserError as error:
-            raise UserError(f"{where}: {group.label}: {error}") from None
+        group.values  # noqa: B018 - resolves (and checks) the config of the group's runs once
     if resolve:
         _one_split_per_variant(runs, where)
     return SweepSpec(name, file, root, runs, slurm, description)
@@ -276,9 +280,10 @@ def _one_split_per_variant(runs: Sequence[SweepRun], where: str) -> None:
             )
 
 
-def expand(grids: Sequence[Grid], root: Path) -> tuple[list[SweepRun], list[RunGroup]]:
-    """The runs of ``grids`` under ``root`` (a run in two grids once, as the first defines it) and their
-    groups. Nothing is resolved: a run is its coordinates and a reference to its group."""
+def expand(grids: Sequence[Grid], root: Path, source: str = "") -> tuple[list[SweepRun], list[RunGroup]]:
+    """The runs of ``grids`` (of the spec file ``source``) under ``root`` (a run in two grids once, as the
+    first defines it) and their groups. Nothing is resolved: a run is its coordinates and a reference to
+    its group."""
     runs: dict[str, SweepRun] = {}
     groups: dict[tuple[str, str, str, tuple[str, ...]], RunGroup] = {}
     for grid in grids:
@@ -288,7 +293,9 @@ def expand(grids: Sequence[Grid], root: Path) -> tuple[list[SweepRun], list[RunG
                     key = (task, method, grid.demos[task], (*grid.overrides, *extra))
                     group = groups.get(key)
                     if group is None:
-                        group = groups[key] = RunGroup(*key, label=f"{task}/{method}/{variant}")
+                        group = groups[key] = RunGroup(
+                            *key, label=f"{task}/{method}/{variant}", source=source
+                        )
                     folder = root / task / method / variant  # one path per group, not per run
                     for seed in grid.seeds:
                         run = SweepRun(

@@ -45,19 +45,26 @@ from vigor.config import MAX_CONFIG_BYTES
 from vigor.errors import RunInterrupted, UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec
 from vigor.machine import THREADS_VARIABLE, WAIT_POLICY_VARIABLE, available_cores
-from vigor.runs import LOCK, RunDirectory
+from vigor.runs import LOCK, RunBusy, RunDirectory, holds_lock, write_atomically
 from vigor.settings import read_run_config
 
 State = Literal["done", "stale", "running", "failed", "damaged", "resumable", "pending"]
 STATES: tuple[State, ...] = ("done", "running", "resumable", "failed", "damaged", "stale", "pending")
 #: The states of the runs an attempt starts (a damaged or stale run waits for the user).
 TO_DO: tuple[State, ...] = ("pending", "resumable", "failed")
+#: The worker's exit status for the outcomes of an attempt that had nothing to do (it is 0 when it trained).
+NOTHING_TO_DO = {3: "skipped", 4: "running elsewhere"}
+#: How long an attempt waits for a run's lock before it leaves the run to the process holding it: longer
+#: than a status test holds it (:func:`is_locked`), far shorter than any training.
+LOCK_PATIENCE_S = 1.0
 #: Largest failure record a reader takes (a record is an error message and a traceback).
 MAX_RECORD_BYTES = 1 << 20
 #: The splits of a run's ``summary.json`` that ``vigor sweep status`` and the figures read, and the metrics
 #: each split must hold (``vigor.evaluation.split_summary`` writes them for every method).
 SUMMARY_SPLITS = ("train", "test")
 SUMMARY_METRICS = ("success_rate", "success_rate_per_component")
+#: The one list-valued metric of a split (and of its variants): the sorted per-component success rates.
+RANKED_METRIC = "success_rate_per_component"
 #: The top-level seed line of a ``config.yaml`` (``RunDirectory.write_config``; nested keys are indented).
 _SEED_LINE = re.compile(rb"^seed: (\d+)$", re.MULTILINE)
 
@@ -85,40 +92,65 @@ def bookkeeping(root: Path) -> Path:
 
 
 def record_spec(spec: SweepSpec) -> None:
-    """Note which spec file made the sweep under its output root (``vigor reproduce`` reads it)."""
+    """Note which spec file made a sweep under its output root (``vigor reproduce`` reads it): every spec
+    that ran under the root, by file, so that two sweeps sharing a root (Figures 6 and 11, say) keep both."""
     folder = bookkeeping(spec.out)
     with writing(folder):
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "sweep.json").write_text(
-            json.dumps({"spec": str(spec.file.resolve()), "name": spec.name}) + "\n"
-        )
+    entry = {"spec": str(spec.file.resolve()), "name": spec.name}
+    with writing(folder / "sweep.json"), open(folder / ".sweep.json.lock", "a") as guard:
+        fcntl.flock(guard, fcntl.LOCK_EX)  # two sweeps starting together each add their own entry
+        entries = [other for other in _spec_entries(spec.out) if other["spec"] != entry["spec"]]
+        write_atomically(folder / "sweep.json", (json.dumps({"specs": [*entries, entry]}) + "\n").encode())
 
 
-def recorded_spec(root: Path) -> Path | None:
-    """The spec file that made the sweep under ``root``, if it noted one and the file still exists."""
+def _spec_entries(root: Path) -> list[dict[str, str]]:
+    """The entries of ``sweep.json`` (``{"spec": file, "name": name}``; also the one-spec form of earlier
+    versions), without those a damaged file or entry does not give."""
     try:
-        path = Path(json.loads((bookkeeping(root) / "sweep.json").read_text())["spec"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return path if path.is_file() else None
+        recorded = json.loads((bookkeeping(root) / "sweep.json").read_text())
+    except (OSError, ValueError, RecursionError):  # none yet, or damaged: the next record_spec rewrites it
+        return []
+    entries = recorded.get("specs", [recorded]) if isinstance(recorded, dict) else []
+    return [
+        {"spec": entry["spec"], "name": str(entry.get("name", ""))}
+        for entry in (entries if isinstance(entries, list) else [])
+        if isinstance(entry, dict) and isinstance(entry.get("spec"), str)
+    ]
 
 
-def log_file(root: Path, run: SweepRun) -> Path:
-    return bookkeeping(root) / "logs" / f"{_flat(run.id)}.log"
+def recorded_spec(root: Path, name: str | None = None) -> Path | None:
+    """The spec file that made the sweep under ``root`` (None when it noted none whose file still exists).
+    Where several specs ran under ``root``, the one named ``name``; ``UserError`` when that does not tell."""
+    found = {entry["spec"]: entry["name"] for entry in _spec_entries(root) if Path(entry["spec"]).is_file()}
+    if len(found) > 1:
+        found = {spec: named for spec, named in found.items() if named == name} or found
+    if len(found) > 1:
+        raise UserError(
+            f"{bookkeeping(root) / 'sweep.json'}: the sweeps of {len(found)} specs ran under {root} "
+            f"({', '.join(sorted(found))}), none of them named {name!r}; give each spec its own output root"
+        )
+    return Path(next(iter(found))) if found else None
 
 
-def failure_file(root: Path, run: SweepRun) -> Path:
-    return bookkeeping(root) / "failed" / f"{_flat(run.id)}.json"
+def log_file(root: Path, run: SweepRun | str) -> Path:
+    """The console log of ``run`` (or of the run with that id) under the sweep's output root."""
+    return bookkeeping(root) / "logs" / f"{_flat(run)}.log"
 
 
-def _flat(run_id: str) -> str:
-    return run_id.replace("/", "__")
+def failure_file(root: Path, run: SweepRun | str) -> Path:
+    """The failure record of ``run`` (or of the run with that id) under the sweep's output root."""
+    return bookkeeping(root) / "failed" / f"{_flat(run)}.json"
+
+
+def _flat(run: SweepRun | str) -> str:
+    return (run if isinstance(run, str) else run.id).replace("/", "__")
 
 
 def is_locked(directory: Path) -> bool:
-    """Whether a process holds the run's lock (without taking it for longer than the test)."""
+    """Whether another process holds the run's lock (without taking it for longer than the test)."""
     lock = Path(directory) / LOCK
-    if not lock.is_file():
+    if not lock.is_file() or holds_lock(directory):  # this process's own attempt (execute) holds it
         return False
     try:
         handle = open(lock, "a")  # noqa: SIM115 - closed below, after the test
@@ -165,8 +197,8 @@ def read_result(run: SweepRun) -> tuple[dict[str, Any], str]:
     """``(summary, "")`` of a run's ``summary.json``, or ``({}, problem)`` when it holds no run's results:
     the file unreadable or no JSON mapping (:meth:`RunDirectory.read_summary`), a split of
     :data:`SUMMARY_SPLITS` or a metric of :data:`SUMMARY_METRICS` missing, the success rate no number, or a
-    metric neither a finite number nor a list of them (a ``null`` is one only where the file lists it under
-    ``non_finite``)."""
+    metric neither a finite number nor (:data:`RANKED_METRIC` and its variants) a non-empty list of them (a
+    ``null`` is one only where the file lists it under ``non_finite``)."""
     file = run.directory / "summary.json"
     try:
         summary = RunDirectory(run.directory).read_summary()
@@ -182,11 +214,12 @@ def read_result(run: SweepRun) -> tuple[dict[str, Any], str]:
         metrics = summary.get(split)
         if not isinstance(metrics, dict) or not all(key in metrics for key in SUMMARY_METRICS):
             return {}, f"{file}: damaged (no {split} split with {' and '.join(SUMMARY_METRICS)})"
-        if not isinstance(metrics["success_rate_per_component"], list):
-            return {}, f"{file}: damaged ({split}.success_rate_per_component is no list)"
-        if isinstance(metrics["success_rate"], list):  # the one rate; a list would pass the loop below
-            return {}, f"{file}: damaged ({split}.success_rate is a list, not a number)"
         for key, value in metrics.items():
+            ranked = key.startswith(RANKED_METRIC)  # and its variants' (``..._mean_weights``)
+            if ranked and (not isinstance(value, list) or not value):
+                return {}, f"{file}: damaged ({split}.{key} is {_short(value)}, not a list of rates)"
+            if not ranked and isinstance(value, list):  # the figures average it over seeds
+                return {}, f"{file}: damaged ({split}.{key} is a list, not a number)"
             items = value if isinstance(value, list) else [value]
             for index, item in enumerate(items):
                 path = f"{split}.{key}" + (f"[{index}]" if isinstance(value, list) else "")
@@ -229,8 +262,9 @@ def same_config(directory: RunDirectory, run: SweepRun) -> bool:
     group = run.group
     if text is not None and group is not None and text in group.config_texts:
         return True
+    expected = run.resolved_values  # a spec that no longer resolves is the spec's error, not the run's
     try:
-        same = read_run_config(directory).to_dict() == run.resolved_values
+        same = read_run_config(directory).to_dict() == expected
     except UserError:
         return False
     if same and text is not None and group is not None:
@@ -288,11 +322,7 @@ def _untouched(spec: SweepSpec) -> set[str]:
             except OSError:  # not a folder, not readable: each run's own tests tell
                 listed[folder] = None
         entries = listed[folder]
-        if (
-            entries is not None
-            and run.directory.name not in entries
-            and f"{_flat(run.id)}.json" not in failed
-        ):
+        if entries is not None and run.directory.name not in entries and f"{_flat(run)}.json" not in failed:
             untouched.add(run.id)
     return untouched
 
@@ -301,39 +331,54 @@ def execute(root: Path, run: SweepRun) -> str:
     """One attempt at ``run`` in this process: ``skipped`` (done), ``running elsewhere`` (another process
     holds its lock), ``finished`` or ``resumed``.
 
+    The state is read with the run's lock held, so two sweeps (or a sweep and a cluster's job) that both
+    listed the run as to do never both train it, and an attempt never starts over a run another one just
+    finished. The attempt removes the run's failure record before it trains: a record always describes
+    the last attempt (an attempt killed before it could record its own is recorded by the launcher).
+
     Raises ``UserError`` for a stale directory or the run's own bad input;
     ``RunInterrupted`` when a signal stopped it at a safe point (its checkpoint is then on disk).
     """
     from vigor.runner import read_run_config, train
 
     directory = RunDirectory(run.directory)
-    report = inspect_run(root, run)
-    state = report.state
-    if state == "done":
-        return "skipped"
-    if state == "stale":
-        raise UserError(f"{run.directory}: holds a finished run of another config; remove it to rerun")
-    if state == "damaged":
-        raise UserError(f"{report.note}; remove it to rerun the run")
-    if state == "running":  # another sweep (or a cluster job) has it: not this attempt's failure
+    try:  # the training's own lock of the run is re-entrant: only this acquisition can be busy
+        with directory.lock(patience_s=LOCK_PATIENCE_S):
+            report = inspect_run(root, run)
+            if report.state == "done":
+                return "skipped"
+            if report.state == "stale":
+                raise UserError(
+                    f"{run.directory}: holds a finished run of another config; remove it to rerun"
+                )
+            if report.state == "damaged":
+                raise UserError(f"{report.note}; remove it to rerun the run")
+            started = (directory.path / "config.yaml").is_file()
+            if started and not same_config(directory, run):
+                raise UserError(f"{run.directory}: holds a started run of another config; remove it to rerun")
+            config = read_run_config(directory) if started else run.config()
+            failure = failure_file(root, run)
+            with writing(failure):
+                failure.unlink(missing_ok=True)
+            train(config, directory, resume=started)
+            return "resumed" if started else "finished"
+    except RunBusy:  # another sweep (or a cluster job) has it: not this attempt's failure
         return "running elsewhere"
-    started = (directory.path / "config.yaml").is_file()
-    if started and not same_config(directory, run):
-        raise UserError(f"{run.directory}: holds a started run of another config; remove it to rerun")
-    config = read_run_config(directory) if started else run.config()
-    train(config, directory, resume=started)
-    failure_file(root, run).unlink(missing_ok=True)
-    return "resumed" if started else "finished"
 
 
-def record_failure(root: Path, run: SweepRun, error: str, returncode: int | None = None) -> None:
-    """Write the failure record of ``run`` (its error, exit status and log file)."""
+def record_failure(root: Path, run: SweepRun | str, error: str, returncode: int | None = None) -> None:
+    """Write the failure record of ``run`` (or of the run with that id): its error, exit status and log."""
     file = failure_file(root, run)
-    record = {"run": run.id, "error": error, "returncode": returncode, "log": str(log_file(root, run)),
-              "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
-    with writing(file):
+    record = {
+        "run": run if isinstance(run, str) else run.id,
+        "error": error,
+        "returncode": returncode,
+        "log": str(log_file(root, run)),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    with writing(file):  # atomically: a reader never takes a half-written record for a damaged one
         file.parent.mkdir(parents=True, exist_ok=True)
-        file.write_text(json.dumps(record, indent=1) + "\n")
+        write_atomically(file, (json.dumps(record, indent=1) + "\n").encode())
 
 
 def read_failure(root: Path, run: SweepRun) -> dict[str, Any] | None:
@@ -394,7 +439,8 @@ def run_local(
 ) -> dict[str, str]:
     """Run every run still to do, ``jobs`` worker processes at a time (default: the number of cores), each
     with ``cores // jobs`` torch threads (at least one); returns each attempted run's outcome
-    (``finished``, ``resumed``, ``failed (...)``) by id."""
+    (``finished``, ``resumed``, ``failed (...)``, or one of :data:`NOTHING_TO_DO` when another process
+    finished the run or holds it) by id."""
     runs = todo(spec)
     record_spec(spec)
     cores = available_cores()
@@ -406,6 +452,9 @@ def run_local(
         if on_event:
             on_event(run, "started")
         resuming = (run.directory / "config.yaml").is_file()
+        earlier = read_failure(
+            spec.out, run
+        )  # a previous attempt's record, which must not pass for this one's
         log = log_file(spec.out, run)
         with writing(log):
             log.parent.mkdir(parents=True, exist_ok=True)
@@ -422,8 +471,10 @@ def run_local(
             ).returncode
         if returncode == 0:
             outcomes[run.id] = "resumed" if resuming else "finished"
+        elif returncode in NOTHING_TO_DO:  # another process finished the run, or holds it
+            outcomes[run.id] = NOTHING_TO_DO[returncode]
         else:
-            if read_failure(spec.out, run) is None:  # killed before it could record anything itself
+            if read_failure(spec.out, run) in (None, earlier):  # killed before it recorded anything itself
                 record_failure(spec.out, run, f"the worker ended with exit status {returncode}", returncode)
             outcomes[run.id] = f"failed (exit status {returncode})"
         if on_event:

@@ -2,10 +2,12 @@
 
     python -m vigor.experiments.worker SPEC OUT RUN_ID
 
-Exit status 0 when the run is done, 2 with one line on stderr for bad input (recorded as the run's
-failure), 128 + the signal's number when a signal stopped it at a safe point (its checkpoint on disk), 130
-with one line for a Ctrl-C before the run reached its safe points (in the terminal, Ctrl-C reaches every
-worker of the sweep's process group, also one still importing torch).
+Exit status 0 when this attempt finished the run (or resumed it to the end), 3 when it was already done
+(``skipped``), 4 when another process holds it (``running elsewhere``; ``sweep.NOTHING_TO_DO``), 2 with
+one line on stderr for bad input (recorded as the run's failure), 128 + the signal's number when a signal
+stopped it at a safe point (its checkpoint on disk), 130 with one line for a Ctrl-C before the run reached
+its safe points (in the terminal, Ctrl-C reaches every worker of the sweep's process group, also one still
+importing torch).
 
 Like the program's entry (``vigor.__main__``), the worker installs its SIGINT handler before it imports the
 library, so its imports are inside :func:`main` (named in tests/test_architecture.py).
@@ -32,7 +34,7 @@ def _attempt(argv: list[str]) -> int:
 
     from vigor.errors import RunInterrupted, UserError
     from vigor.experiments.spec import load_spec
-    from vigor.experiments.sweep import attempt_in_process
+    from vigor.experiments.sweep import NOTHING_TO_DO, attempt_in_process
     from vigor.runtime import configure_threads
 
     spec_path, out, run_id = argv
@@ -50,7 +52,7 @@ def _attempt(argv: list[str]) -> int:
         print(str(stop), file=sys.stderr)
         return 128 + stop.signal_number
     print(f"{run_id}: {outcome}")
-    return 0
+    return next((status for status, quiet in NOTHING_TO_DO.items() if quiet == outcome), 0)
 
 
 if __name__ == "__main__":
