@@ -302,6 +302,28 @@ def test_step_refuses_non_finite_and_non_numeric_actions(env_id, bad):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+def test_step_refuses_actions_of_another_shape(env_id):
+    """An action array of another shape with the right number of values would spread them over the
+    episodes (a transposed [A, N] batch, a flat one): refused, naming the shape expected."""
+    env = gymnasium.make(env_id)
+    env.reset(seed=0)
+    size = env.action_space.shape[0]
+    for shape in ((size, 1), (1, size), (size + 1,), ()):
+        with pytest.raises(
+            ValueError, match=rf"an action has shape \[{size}\], got \[{', '.join(map(str, shape))}\]"
+        ):
+            env.step(np.zeros(shape))
+    vec = VigorVecEnv(TASK_OF[env_id], 2, seed=0)
+    vec.reset()
+    transposed = [(size, 2)] if size != 2 else []  # the Box Pusher's actions are 2-d: [A, N] is [N, A]
+    for shape in (*transposed, (2 * size,), (2, size, 1), (1, size)):
+        with pytest.raises(ValueError, match=rf"actions must have shape \[2, {size}\]"):
+            vec.step(np.zeros(shape))
+    with pytest.raises(ValueError, match="frame_stack must be a whole number"):
+        VigorVecEnv(TASK_OF[env_id], 2, frame_stack=2.5)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("value", [1e300, -1e300], ids=["1e300", "-1e300"])
 def test_huge_finite_actions_keep_observations_finite(env_id, value):
     """1e300 made the Box Pusher's observations non-finite (issue 24): actions are clipped to the action

@@ -53,8 +53,12 @@ class FrameStack:
     """The last ``num_frames`` frames of ``N`` episodes, ``[N, num_frames, F]``, oldest first."""
 
     def __init__(self, num_frames: int, num_envs: int, frame_size: int) -> None:
-        if not 1 <= num_frames <= MAX_FRAMES:
-            raise ValueError(f"frame_stack must be 1 to {MAX_FRAMES}, got {num_frames}")
+        if (
+            isinstance(num_frames, bool)
+            or not isinstance(num_frames, (int, np.integer))
+            or not 1 <= num_frames <= MAX_FRAMES
+        ):
+            raise ValueError(f"frame_stack must be a whole number from 1 to {MAX_FRAMES}, got {num_frames!r}")
         self.frames = np.zeros((num_envs, num_frames, frame_size))
 
     def reset(self, frame: np.ndarray) -> np.ndarray:
@@ -154,8 +158,14 @@ class EnvBatch:
     def checked_actions(self, actions: Any) -> np.ndarray:
         """``actions`` as float64 in action units, clipped to the action space's bound (as SB3 clips its
         policies' actions; so any finite action gives finite observations). ``ValueError`` for actions
-        that are not real numbers or not finite (one check over the whole batch)."""
+        that are not ``[N, A]``, not real numbers or not finite (one check over the whole batch): an
+        array of another shape with as many values would otherwise spread them over the episodes."""
         array = real_numbers(actions, "actions")
+        if array.shape != (self.num_envs, self.action_size):
+            raise ValueError(
+                f"actions must have shape [{self.num_envs}, {self.action_size}] (one action per episode), "
+                f"got {list(array.shape)}"
+            )
         if not np.isfinite(array).all():
             raise ValueError("actions contain NaN or infinite values")
         return np.clip(array, -self.action_bound, self.action_bound)

@@ -82,7 +82,10 @@ class VigorEnv(gymnasium.Env):
         """One step; returns ``(observation, reward, terminated, truncated=False, info)``."""
         if not self._running:
             raise RuntimeError("reset the environment before stepping it (and after an episode ends)")
-        observations, rewards, done, infos = self.batch.step(np.asarray(action)[None])
+        action = np.asarray(action)
+        if action.shape != (self.batch.action_size,):
+            raise ValueError(f"an action has shape [{self.batch.action_size}], got {list(action.shape)}")
+        observations, rewards, done, infos = self.batch.step(action[None])
         self._running = not done
         return observations[0], float(rewards[0]), done, False, infos[0]
 
