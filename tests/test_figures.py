@@ -25,8 +25,7 @@ from typer.testing import CliRunner
 from vigor import names
 from vigor.cli import app
 from vigor.errors import UserError
-from vigor.experiments import figures
-from vigor.experiments import sweep as sweeps
+from vigor.experiments import figures, records
 from vigor.experiments.spec import SweepSpec, load_spec
 from vigor.plots import plot_learning_curves
 from vigor.runs import RunDirectory
@@ -49,7 +48,7 @@ def fake_done(spec: SweepSpec, skip: tuple[str, ...] = ()) -> None:
         RunDirectory(run.directory).write_config(run.config())
         split = {"success_rate": 0.5, "success_rate_per_component": [0.5], "distance_to_target": 0.1}
         (run.directory / "summary.json").write_text(json.dumps({"train": split, "test": split}))
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
 
 
 @pytest.fixture

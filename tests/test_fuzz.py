@@ -50,7 +50,7 @@ from vigor.demos.dataset import DemoDataset, load_dataset, save_dataset
 from vigor.demos.original import import_original
 from vigor.envs import VigorVecEnv
 from vigor.errors import UserError
-from vigor.experiments import figures
+from vigor.experiments import figures, records
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec
 from vigor.plots import plot_learning_curves
@@ -763,18 +763,18 @@ def sweep_dir():
         summary = {"task": run.task, "train": {"success_rate": 0.5, "success_rate_per_component": [0.5, 0.25],
                    "distance_to_boundary": 0.125}, "test": test, "expert": {"success_rate": 1.0}}  # fmt: skip
         (run.directory / "summary.json").write_text(json.dumps(summary, indent=2))
-    sweeps.record_failure(spec.out, failed, "ValueError: boom\nTraceback (most recent call last): ...", 1)
+    records.record_failure(spec.out, failed, "ValueError: boom\nTraceback (most recent call last): ...", 1)
     RunDirectory(resumable.directory).write_config(resumable.config())
     (resumable.directory / "checkpoints").mkdir()
     (resumable.directory / "checkpoints" / "state.pt").write_bytes(b"\0")
     (resumable.directory / "metrics.csv").write_text("iteration,train/success_rate\n0,0.5\n1,0.25\n")
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
     expected = dict(zip((r.id for r in spec.runs), ("done", "done", "failed", "resumable"), strict=True))
     assert sweeps.states(spec) == expected
     files = {  # each damaged file -> the run it belongs to (None: the sweep's)
         done.directory / "summary.json": done, done.directory / "config.yaml": done,
         other.directory / "config.yaml": other, resumable.directory / "metrics.csv": resumable,
-        sweeps.failure_file(spec.out, failed): failed, sweeps.bookkeeping(spec.out) / "sweep.json": None,
+        records.failure_file(spec.out, failed): failed, records.bookkeeping(spec.out) / "sweep.json": None,
     }  # fmt: skip
     yield {"root": root, "spec": spec, "states": expected, "files": files}
     shutil.rmtree(root, ignore_errors=True)
@@ -842,9 +842,9 @@ def test_sweep_directories(sweep_dir, fuzz_counts):
         if done is not None and states is not None:
             assert set(done) == {k for k, v in states.items() if v == "done"}
         for run in loaded.runs:
-            expect_result_or_one_line(lambda run=run: sweeps.read_failure(damaged, run), count, "failures")
+            expect_result_or_one_line(lambda run=run: records.read_failure(damaged, run), count, "failures")
         expect_result_or_one_line(lambda: sweeps.todo(loaded), count, "todo")
-        expect_result_or_one_line(lambda: sweeps.recorded_spec(damaged), count, "recorded spec")
+        expect_result_or_one_line(lambda: records.recorded_spec(damaged), count, "recorded spec")
         if figure is not None:  # `vigor reproduce FIGURE --sweep-dir` (draws: a part of the cases only)
             expect_result_or_one_line(
                 lambda: figures.reproduce(figure, damaged, figure_out), count, "reproduce"

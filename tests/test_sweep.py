@@ -21,6 +21,7 @@ import torch
 import yaml
 
 from vigor.errors import UserError
+from vigor.experiments import records
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec, shipped_specs
 from vigor.machine import available_cores
@@ -160,7 +161,7 @@ def test_local_pool_survives_a_killed_run_and_resumes_it(tmp_path):
     assert states[victim.id] == "failed"
     assert all(state == "done" for run_id, state in states.items() if run_id != victim.id), states
     assert (victim.directory / "checkpoints" / "state.pt").is_file()
-    record = sweeps.read_failure(spec.out, victim)
+    record = records.read_failure(spec.out, victim)
     assert record["returncode"] == -signal.SIGKILL
     finished = {run.id: (run.directory / "summary.json").stat().st_mtime_ns for run in spec.runs[1:]}
     killed_rows = len(RunDirectory(victim.directory).read_rows())
@@ -172,7 +173,7 @@ def test_local_pool_survives_a_killed_run_and_resumes_it(tmp_path):
     assert again.stderr.count(": started") == 1  # nothing that finished ran again
     assert {run.id: (run.directory / "summary.json").stat().st_mtime_ns for run in spec.runs[1:]} == finished
     assert set(sweeps.states(spec).values()) == {"done"}
-    assert sweeps.read_failure(spec.out, victim) is None
+    assert records.read_failure(spec.out, victim) is None
     assert [int(row["iteration"]) for row in RunDirectory(victim.directory).read_rows()] == list(range(12))
     status = vigor_cli("sweep", "status", str(path))
     assert status.returncode == 0 and "4 done" in status.stdout
@@ -206,7 +207,7 @@ def test_failed_run_is_recorded_and_the_others_finish(tmp_path):
     # each of the 2 workers got its share of the cores as torch threads
     threads = {json.loads((run.directory / "summary.json").read_text())["threads"] for run in spec.runs[:2]}
     assert threads == {max(1, available_cores() // 2)}
-    record = sweeps.read_failure(spec.out, spec.runs[2])
+    record = records.read_failure(spec.out, spec.runs[2])
     assert "missing.npz" in record["error"] and Path(record["log"]).is_file()
     status = vigor_cli("sweep", "status", str(path))
     assert "2 done, 2 failed" in status.stdout and "missing.npz" in status.stdout
@@ -425,7 +426,7 @@ def test_a_run_another_process_holds_is_left_to_it(tmp_path, monkeypatch):
         # the lock taken, leaves the run, and the sweep reports that rather than "finished"
         monkeypatch.setattr(sweeps, "todo", lambda spec, known=None: [run])
         assert sweeps.run_local(spec, jobs=1) == {run.id: "running elsewhere"}
-    assert sweeps.read_failure(spec.out, run) is None
+    assert records.read_failure(spec.out, run) is None
     assert sweeps.run_state(spec.out, run) == "pending"
 
 
@@ -448,24 +449,24 @@ def test_an_attempt_replaces_the_failure_record_of_the_last(tmp_path, monkeypatc
     trains, and the launcher writes one for a worker that ended before it could record its own."""
     spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
     run = spec.runs[2]
-    sweeps.record_failure(spec.out, run, "an earlier attempt's error")
+    records.record_failure(spec.out, run, "an earlier attempt's error")
 
     def crash(config, directory, resume=False):
-        assert sweeps.read_failure(spec.out, run) is None  # removed before the training starts
+        assert records.read_failure(spec.out, run) is None  # removed before the training starts
         raise RuntimeError("this attempt's error")
 
     monkeypatch.setattr("vigor.runner.train", crash)
     with pytest.raises(RuntimeError):
         sweeps.attempt_in_process(spec.out, run)
-    assert sweeps.read_failure(spec.out, run)["error"].startswith("RuntimeError: this attempt's error")
+    assert records.read_failure(spec.out, run)["error"].startswith("RuntimeError: this attempt's error")
 
-    sweeps.record_failure(spec.out, run, "an earlier attempt's error")
+    records.record_failure(spec.out, run, "an earlier attempt's error")
     monkeypatch.setattr(sweeps, "todo", lambda spec, known=None: [run])
     monkeypatch.setattr(
         sweeps, "worker_command", lambda spec, run: [sys.executable, "-c", "raise SystemExit(9)"]
     )
     assert sweeps.run_local(spec, jobs=1) == {run.id: "failed (exit status 9)"}
-    record = sweeps.read_failure(spec.out, run)
+    record = records.read_failure(spec.out, run)
     assert record["error"] == "the worker ended with exit status 9" and record["returncode"] == 9
 
 
@@ -492,5 +493,5 @@ def test_a_slurm_job_takes_its_threads_from_its_cpus_and_records_a_run_it_cannot
     gone = "planar-reacher/vigor/default/seed7"
     with pytest.raises(UserError, match="has no run planar-reacher/vigor/default/seed7"):
         slurm.SweepJob(spec.file, spec.out, gone)()
-    assert "has no run" in json.loads(sweeps.failure_file(spec.out, gone).read_text())["error"]
+    assert "has no run" in json.loads(records.failure_file(spec.out, gone).read_text())["error"]
     assert any(line.startswith("export OMP_NUM_THREADS=") for line in slurm.JOB_SETUP)

@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 
 from vigor.cli import app
 from vigor.errors import UserError
+from vigor.experiments import records
 from vigor.experiments import spec as specs
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import MAX_RUNS, load_spec
@@ -239,7 +240,7 @@ def test_a_file_where_the_sweep_writes_a_folder_is_one_line(tmp_path, where):
 def test_reproduce_into_an_unwritable_place_is_one_line(tmp_path, where):
     spec = load_spec(write_spec(tmp_path))
     fake_done(spec.runs[0])
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
     (tmp_path / "file").write_text("x")
     out = tmp_path / "file" / "figures" if where == "inside-a-file" else tmp_path / "figures"
     if where == "png-is-a-folder":
@@ -308,10 +309,10 @@ def test_a_damaged_run_is_reported_never_done_and_reproduce_refuses_its_result(t
         fake_done(run)
         file = run.directory / "summary.json"
     else:
-        file = sweeps.failure_file(spec.out, run)
+        file = records.failure_file(spec.out, run)
         file.parent.mkdir(parents=True)
     file.write_text(content)
-    sweeps.record_spec(spec)  # reproduce draws this spec's runs
+    records.record_spec(spec)  # reproduce draws this spec's runs
 
     code, output = invoke("sweep", "status", str(spec.file))
     assert code == 0, output
@@ -343,7 +344,7 @@ def test_a_non_finite_metric_flagged_by_the_run_is_done_and_drawn_as_nan(tmp_pat
     assert sweeps.inspect_run(spec.out, spec.runs[0]) == sweeps.RunReport("done", success=None)
     code, output = invoke("sweep", "status", str(spec.file))
     assert code == 0 and "n/a" in next(line for line in output.splitlines() if spec.runs[0].id in line)
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
     for figure in ("figure6", "ablations-planar-vigor"):
         code, output = invoke("reproduce", figure, "--sweep-dir", str(spec.out), "--out", str(tmp_path / "f"))
         assert code == 0, output
@@ -372,7 +373,7 @@ def test_each_variant_of_a_sweep_is_its_own_bar(tmp_path):
         success = (0.2 if run.variant == "default" else 0.6) + 0.1 * run.seed
         test = {"success_rate": success, "success_rate_per_component": [success]}
         fake_done(run, {"train": {"success_rate": 1.0, "success_rate_per_component": [1.0]}, "test": test})
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
     code, output = invoke(
         "reproduce", "figure6", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "fig")
     )
@@ -393,7 +394,7 @@ def test_a_done_run_without_a_panels_metric_is_missing_from_that_bar(tmp_path):
     without = {"success_rate": 1.0, "success_rate_per_component": [1.0]}
     fake_done(spec.runs[0], {"train": {**without, "distance_to_target": 0.02}, "test": test})
     fake_done(spec.runs[1], {"train": without, "test": test})  # a done run without the panel's metric
-    sweeps.record_spec(spec)
+    records.record_spec(spec)
     code, output = invoke("reproduce", "figure11", "--sweep-dir", str(spec.out), "--out", str(tmp_path / "f"))
     assert code == 0, output
     with (tmp_path / "f" / "figure11.csv").open() as handle:
@@ -430,17 +431,17 @@ def test_sweeps_sharing_an_output_root_each_draw_their_own_spec(tmp_path):
     )
     second = load_spec(second_file)
     assert second.out == first.out
-    sweeps.record_spec(first)
+    records.record_spec(first)
     assert (
-        sweeps.recorded_spec(first.out, "figure6") == first.file.resolve()
+        records.recorded_spec(first.out, "figure6") == first.file.resolve()
     )  # the only one: whatever its name
-    sweeps.record_spec(second)
-    sweeps.record_spec(second)  # again: recorded once
-    assert len(json.loads((sweeps.bookkeeping(first.out) / "sweep.json").read_text())["specs"]) == 2
-    assert sweeps.recorded_spec(first.out, "figure11") == second_file.resolve()
-    assert sweeps.recorded_spec(first.out, "small") == first.file.resolve()
+    records.record_spec(second)
+    records.record_spec(second)  # again: recorded once
+    assert len(json.loads((records.bookkeeping(first.out) / "sweep.json").read_text())["specs"]) == 2
+    assert records.recorded_spec(first.out, "figure11") == second_file.resolve()
+    assert records.recorded_spec(first.out, "small") == first.file.resolve()
     with pytest.raises(UserError, match="2 specs ran under") as error:
-        sweeps.recorded_spec(first.out, "figure6")
+        records.recorded_spec(first.out, "figure6")
     assert "\n" not in str(error.value)
     for run in second.runs:
         fake_done(run)
@@ -451,7 +452,7 @@ def test_sweeps_sharing_an_output_root_each_draw_their_own_spec(tmp_path):
     with (tmp_path / "f" / "figure11.csv").open() as handle:
         assert {row["task"] for row in csv.DictReader(handle) if row["task"]} == {"box-pusher"}
     # the one-spec record of earlier versions still names its spec
-    (sweeps.bookkeeping(first.out) / "sweep.json").write_text(
+    (records.bookkeeping(first.out) / "sweep.json").write_text(
         json.dumps({"spec": str(first.file), "name": "small"})
     )
-    assert sweeps.recorded_spec(first.out, "figure6") == first.file
+    assert records.recorded_spec(first.out, "figure6") == first.file

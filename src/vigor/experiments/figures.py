@@ -42,8 +42,9 @@ from matplotlib.colors import to_rgb
 
 from vigor import names
 from vigor.errors import UserError, writing
+from vigor.experiments.records import recorded_spec
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec, shipped_specs
-from vigor.experiments.sweep import recorded_spec, summaries
+from vigor.experiments.sweep import summaries
 from vigor.plots import save_figure
 from vigor.runner import evaluate_run
 from vigor.runs import RunDirectory

@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from vigor.errors import RunInterrupted, UserError, writing
+from vigor.experiments.records import bookkeeping, record_failure, record_spec
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
-from vigor.experiments.sweep import attempt_in_process, bookkeeping, record_failure, record_spec, todo
+from vigor.experiments.sweep import attempt_in_process, todo
 from vigor.machine import available_cores
 from vigor.runtime import configure_threads
 
