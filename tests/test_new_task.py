@@ -61,3 +61,16 @@ def test_the_command_line_knows_a_registered_task(registered, tmp_path):
     assert result.exit_code == 0, result.output
     assert "ships no config for vigor" in result.output  # the defaults apply, and the user is told
     assert json.loads((out / "summary.json").read_text())["task"] == "one-link-reacher"
+
+
+@pytest.mark.parametrize("method", ["vigor", "drex", "bc-t", "bcgmm-t", "bc-s", "bcgmm-s", "gail"])
+def test_a_task_without_configs_runs_each_method_with_the_planar_reachers_settings(registered, method):
+    """Without a packaged config a method gets its paper settings (the Planar Reacher's), not the bare
+    section defaults: a BC-GMM of 5 components, BC(S) and GAIL scored on their mean actions, D-REX's
+    reward network. Only the data layout and the reachers' own env option differ."""
+    ours = resolve_config("one-link-reacher", method).to_dict()
+    planar = resolve_config("planar-reacher", method).to_dict()
+    for values in (ours, planar):
+        values.pop("task"), values.pop("data")
+        values.get("env", {}).pop("target_encoding", None)
+    assert ours == planar

@@ -144,7 +144,10 @@ def train(
             data={"demos": demos} if demos not in (None, "builtin") else None,
         )  # fmt: skip
         if packaged_config(task, method) is None:
-            console.print(f"note: {task} ships no config for {method}; every section's defaults apply")
+            console.print(
+                f"note: {task} ships no config for {method}; the method's defaults apply (the Planar "
+                "Reacher's paper values)"
+            )
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)

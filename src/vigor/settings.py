@@ -5,7 +5,8 @@ and the resolution itself. So ``vigor settings``, ``vigor sweep SPEC --dry-run``
 started run's ``config.yaml`` start without torch (issue 22); a task registered from elsewhere
 (:func:`vigor.tasks.register_task`, an entry point) is imported for its facts.
 
-Config resolution, in order (later wins): each section's dataclass defaults, the task's data layout
+Config resolution, in order (later wins): each section's dataclass defaults, the method's own defaults where
+they differ (:data:`METHOD_DEFAULTS`), the task's data layout
 (``vigor/tasks/<task>/configs/data.yaml``: the ``data`` section every method of the task shares), the task's
 packaged config of the method (``configs/<method>.yaml``: the paper's tables; it holds no ``data``), a user
 ``--config`` file, the ``--set`` overrides and the explicit flags (``--seed``, ``--iterations``). Every value
@@ -147,6 +148,26 @@ METHOD_SECTIONS: dict[str, dict[str, type]] = {
     "bcgmm-s": {"bc": StateBCConfig, "env": EnvConfig},
     "gail": {"gail": GailConfig, "env": EnvConfig},
 }
+
+
+#: What a method's paper settings change from the sections' defaults (which are VIGOR's and the trajectory
+#: BC's): the Planar Reacher's tables of the method, but for the reachers' ``env.target_encoding``, an option
+#: of their environments only. A task without a packaged config of the method starts from these (a
+#: BC-GMM with one component, or a BC(S) scored on sampled actions, would not be the method).
+METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "drex": {
+        "iterations": 310,
+        "discriminator": {"channels": 64, "batch_norm": True, "loss": "trajectory", "learning_rate": 3e-5,
+                          "batch_size": 128, "max_epochs": 1000, "patience": 50},
+    },
+    "bcgmm-t": {"bc": {"width": 64, "num_components": 5}},
+    "bc-s": {"bc": {"actions": "mean"}},
+    "bcgmm-s": {
+        "bc": {"num_components": 5, "train_mixture_weights": True, "batch_size": 64, "actions": "sample"},
+        "env": {"frame_stack": 5},
+    },
+    "gail": {"evaluation": {"every": 8}, "env": {"frame_stack": 5}},
+}  # fmt: skip
 
 
 def method_sections(method: str) -> dict[str, type]:
@@ -304,10 +325,13 @@ def _read_packaged(file: Path) -> dict[str, Any]:
 
 
 def packaged_layers(task: str, method: str) -> list[tuple[dict[str, Any], str]]:
-    """The task's data layout, then its packaged config of ``method``, each with its source for error
-    messages. The layout holds only the ``data`` section and a method's config none, so that every method
-    of a task sees the same train/test split for a seed (``--config`` or ``--set`` may still change it)."""
+    """The method's defaults (:data:`METHOD_DEFAULTS`), the task's data layout, then its packaged config of
+    ``method``, each with its source for error messages. The layout holds only the ``data`` section and a
+    method's config none, so that every method of a task sees the same train/test split for a seed
+    (``--config`` or ``--set`` may still change it)."""
     facts, layers = task_facts(task), []
+    if method in METHOD_DEFAULTS:
+        layers.append((copy.deepcopy(METHOD_DEFAULTS[method]), f"{method}'s defaults"))
     data, packaged = facts.config_file(DATA_LAYOUT), facts.config_file(method)
     if data is not None:
         values, where = _read_packaged(data), f"packaged {task}/configs/{data.name}"
@@ -360,14 +384,15 @@ def read_run_config(run: RunDirectory) -> Config:
 
 
 def packaged_config(task: str, method: str) -> Path | None:
-    """The task's packaged config file of ``method`` (None when the task ships none: then every section's
-    defaults apply, which are the Planar Reacher's paper values)."""
+    """The task's packaged config file of ``method`` (None when the task ships none: then the method's
+    defaults apply, which are the Planar Reacher's paper values, :data:`METHOD_DEFAULTS`)."""
     return task_facts(task).config_file(method)
 
 
 __all__ = [
-    "BUILTIN_TASK_FACTS", "DATA_LAYOUT", "METHOD_SECTIONS", "ActionChoice", "DiscriminatorConfig",
-    "DrexConfig", "EnvConfig", "GailConfig", "PolicyConfig", "StateBCConfig", "TaskFacts",
-    "TrajectoryBCConfig", "check_config", "check_env_options", "check_surrogate_samples", "method_sections",
-    "packaged_config", "packaged_layers", "read_run_config", "resolve_config", "task_facts",
+    "BUILTIN_TASK_FACTS", "DATA_LAYOUT", "METHOD_DEFAULTS", "METHOD_SECTIONS", "ActionChoice",
+    "DiscriminatorConfig", "DrexConfig", "EnvConfig", "GailConfig", "PolicyConfig", "StateBCConfig",
+    "TaskFacts", "TrajectoryBCConfig", "check_config", "check_env_options", "check_surrogate_samples",
+    "method_sections", "packaged_config", "packaged_layers", "read_run_config", "resolve_config",
+    "task_facts",
 ]  # fmt: skip
