@@ -241,6 +241,23 @@ def test_empty_and_impossible_train_options(tmp_path, args, fragment):
 
 
 @pytest.mark.parametrize(
+    ("settings", "fragment"),
+    [
+        (["gail.discriminator_batch_size=100000"], "gail.discriminator_batch_size=100000: must be at most"),
+        (["gail.policy_batch_size=1"], "must be in [2"),
+        (["gail.n_steps=1", "gail.num_envs=1"], "must hold 2 or more steps"),
+    ],
+    ids=["discriminator-batch", "policy-batch", "rollout"],
+)
+def test_gail_settings_its_libraries_would_refuse_are_one_line(tmp_path, settings, fragment):
+    """imitation raises a ValueError for a discriminator batch larger than the expert data, SB3's PPO an
+    AssertionError for a minibatch or a rollout of one step: refused first, in one line."""
+    args = [item for setting in settings for item in ("--set", setting)]
+    result = vigor("train", "planar-reacher", "--method", "gail", *args, "--out", "run", cwd=tmp_path)
+    assert_one_line_error(result, fragment)
+
+
+@pytest.mark.parametrize(
     ("args", "omp", "fragment"),
     [
         (["--threads", "0"], "", "--threads 0"),

@@ -121,7 +121,7 @@ class GailConfig(Section):
     num_envs: Annotated[int, Range(1, 4096)] = 8  #: episodes in lockstep
     policy_layers: Annotated[int, Range(0, 64)] = 2
     policy_width: Width = 32
-    policy_batch_size: Annotated[int, Range(1, 10**8)] = 128
+    policy_batch_size: Annotated[int, Range(2, 10**8)] = 128  #: PPO's minibatch (SB3 needs 2 or more)
     policy_epochs: Annotated[int, Range(1, 1000)] = 10
     policy_learning_rate: Rate = 3e-4
     discriminator_layers: Annotated[int, Range(0, 64)] = 2
@@ -307,6 +307,11 @@ def check_config(config: Config, source: str) -> None:
     if method in ("bc-s", "bcgmm-s") and config.bc.noisy_replays and config.bc.noise_std == 0:
         raise UserError(
             f"bc.noisy_replays={config.bc.noisy_replays} with bc.noise_std=0: replays without noise"
+        )
+    if method == "gail" and config.gail.n_steps * config.gail.num_envs < 2:
+        raise UserError(
+            f"gail.n_steps={config.gail.n_steps} with gail.num_envs={config.gail.num_envs}: PPO's rollout "
+            "of a round (their product) must hold 2 or more steps"
         )
     if "env" in config.sections:
         check_env_options(config.env, task)

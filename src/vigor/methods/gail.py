@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from vigor.errors import UserError
 from vigor.evaluation import PolicyEvaluation
 from vigor.methods.driver import Method, RunClock
 from vigor.methods.state_action import (
@@ -169,6 +170,11 @@ class Gail(Method):
         module = envs()
         self.options = env_options(config.env, self.task)
         self.transitions = module.experiment_transitions(self.task, self.data, **self.options)
+        if gail.discriminator_batch_size > len(self.transitions):  # imitation's ValueError otherwise
+            raise UserError(
+                f"gail.discriminator_batch_size={gail.discriminator_batch_size}: must be at most "
+                f"{len(self.transitions)} (the expert transitions)"
+            )
         contexts = self.data.train_contexts if gail.contexts == "train" else None
         self.venv = module.VigorVecEnv(
             self.task, gail.num_envs, seed=config.seed, contexts=contexts, **self.options
