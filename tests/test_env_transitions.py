@@ -15,6 +15,7 @@ from vigor.config import Config, DataConfig
 from vigor.demos import load_demos
 from vigor.demos.split import split_data
 from vigor.envs import EnvBatch, VigorEnv, demonstration_transitions, replay_transitions
+from vigor.errors import UserError
 from vigor.methods.state_action import imitation_logger
 from vigor.tasks import get_task
 
@@ -54,6 +55,23 @@ def test_replaying_a_reacher_demonstration_reproduces_its_trajectory_and_descrip
     assert replay.dones.reshape(M, T)[:, -1].all() and replay.dones.sum() == M
     bound = VigorEnv(task_name).action_space.high[0]
     assert np.abs(replay.acts).max() < bound
+
+
+def test_a_demonstration_faster_than_the_action_bound_is_refused_not_clipped():
+    """A step beyond the action space would be executed clipped (the environment clips every action)
+    under its unclipped label: refused in one line; a task with a larger ``action_bound`` replays it."""
+    task, trajectories, contexts = _demonstrations("planar-reacher", 1)
+    fast = trajectories.copy()
+    fast[0, 10:, 2] += 1.5  # one 1.5 rad step of the third joint at step 10
+    with pytest.raises(UserError, match=r"demonstration 0 moves 1\.5\d* action units at step 10") as error:
+        replay_transitions(task, fast, contexts)
+    assert "\n" not in str(error.value)
+
+    class FastPlanarReacher(type(task)):
+        action_bound = 2.0
+
+    replay = replay_transitions(FastPlanarReacher(), fast, contexts, dtype=np.float64)
+    np.testing.assert_allclose(replay.trajectories, fast, rtol=0, atol=1e-9)  # executed as labelled
 
 
 def test_replaying_a_single_env_gives_the_transitions():

@@ -59,12 +59,13 @@ from vigor.tasks import get_task
 from vigor.tasks.base import Task
 from vigor.tasks.box_pusher.scene import BOX_START
 from vigor.tasks.box_pusher.task import DESCRIPTOR_UNIT, KNOT_SPACING, BoxPusher, pose_metrics
+from vigor.tasks.panda_reacher.task import PandaReacher
+from vigor.tasks.planar_reacher.task import PlanarReacher
 from vigor.tasks.two_target import TwoTargetReacher
 
-#: Default bound of the action space per task (rad per step for the reachers, descriptor units for the
-#: Box Pusher). The demonstrations stay well inside: planar increments reach 0.76 rad, the Panda's
-#: 0.25 rad; the Box Pusher's start offsets 1.1 and its speeds 4 units.
-ACTION_BOUNDS = {"planar-reacher": 1.0, "panda-reacher": 0.5, "box-pusher": 10.0}
+#: The built-in tasks' bounds of the action space (``Task.action_bound``: rad per step for the reachers,
+#: descriptor units for the Box Pusher).
+ACTION_BOUNDS = {task.name: task.action_bound for task in (PlanarReacher, PandaReacher, BoxPusher)}
 
 
 class Episodes(ABC):
@@ -329,21 +330,22 @@ def make_episodes(
         target_encoding: reachers: append the one-hot of the target reached last.
         online: Box Pusher: features relative to the simulated box (its ``online`` descriptors).
         joint_state: reachers: append the joint configuration and the context (not the paper's).
-        action_bound: bound of the action space (default :data:`ACTION_BOUNDS`, else 1).
+        action_bound: bound of the action space (default: the task's ``action_bound``).
     """
     name = task if isinstance(task, str) else task.name
     if not isinstance(task, str) and descriptor not in (None, task.descriptor):
         raise ValueError(f"descriptor={descriptor!r} differs from the given task's {task.descriptor!r}")
-    bound = ACTION_BOUNDS.get(name, 1.0) if action_bound is None else action_bound
     if name == BoxPusher.name:
         if descriptor not in (None, "geometric", "online") or target_encoding or joint_state:
             raise ValueError("the Box Pusher takes online=True for its online descriptors, no other option")
         box = get_task(name) if isinstance(task, str) else task
         online = online or box.descriptor == "online" or descriptor == "online"
+        bound = box.action_bound if action_bound is None else action_bound
         return BoxPusherEpisodes(box, num_envs, online=online, action_bound=bound)
     if online:
         raise ValueError(f"online is a Box Pusher option, not one of {name}")
     task = get_task(name, descriptor or "geometric") if isinstance(task, str) else task
+    bound = task.action_bound if action_bound is None else action_bound
     return ReacherEpisodes(
         task, num_envs, target_encoding=target_encoding, action_bound=bound, joint_state=joint_state
     )

@@ -18,6 +18,7 @@ from vigor.config import Config
 from vigor.demos.dataset import DemoDataset
 from vigor.demos.split import ExperimentData, split_data
 from vigor.envs.batch import EnvBatch
+from vigor.errors import UserError
 from vigor.tasks.base import Task
 
 
@@ -117,6 +118,7 @@ def replay_transitions(
         noise[: len(trajectories)] = 0.0  # the clean replay
     else:
         planned = batch.actions_of(plans)  # [M, T, A]: the demonstrations' own finite differences
+        _check_within_bound(planned, batch.action_bound, batch.episodes.task.name)
     bound = batch.action_bound
     steps = []
     for t in range(T):
@@ -144,6 +146,20 @@ def replay_transitions(
         trajectories=np.stack([info["trajectory"] for info in infos]),
         extras=extras,
     )
+
+
+def _check_within_bound(planned: np.ndarray, bound: float, task: str) -> None:
+    """Refuse demonstrations ``[M, T, A]`` whose steps exceed the action space's ``bound``: the replay would
+    execute the clipped action (as the environment clips every action) under the unclipped label, so the
+    observations would come from another path than the labels'."""
+    largest = np.abs(planned).max(initial=0.0)
+    if largest > bound:
+        demo, step, _ = np.unravel_index(np.abs(planned).argmax(), planned.shape)
+        raise UserError(
+            f"demonstration {demo} moves {largest:.4g} action units at step {step}, beyond the {task} "
+            f"environment's action bound {bound:g} (the task's action_bound): its replay would execute "
+            "clipped actions under unclipped labels"
+        )
 
 
 def experiment_transitions(task: str | Task, data: ExperimentData, **options: Any) -> ExpertTransitions:

@@ -81,6 +81,10 @@ class Task(ABC):
     context_limit: float | tuple[float, ...] = float("inf")
     #: The options of the ``env`` section that the task's gymnasium environment takes (``vigor.envs``).
     env_options: tuple[str, ...] = ()
+    #: The bound of the state-action environments' actions (``vigor.envs``): a reacher's largest joint
+    #: increment per step (rad). Keep the demonstrations well inside it: their replays are refused
+    #: otherwise, as the environment would clip the actions they are labelled with.
+    action_bound: float = 1.0
 
     def __init__(self, promp: ProMP, descriptor: str = "geometric") -> None:
         if descriptor not in self.descriptor_variants:

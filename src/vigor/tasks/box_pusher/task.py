@@ -158,6 +158,8 @@ class BoxPusher(Task):
     context_dim = 3
     descriptor_variants = ("geometric", "online")
     env_options = ("online",)  #: the descriptors computed online from the simulated state
+    #: descriptor units (0.1 m, 0.1 m/s) per step: the start offsets reach 1.1, the speeds 4
+    action_bound = 10.0
     #: Two pushes are distinct when their planned rod paths are on average 1.5 cm apart: the task's own
     #: length scale (the success threshold), and enough to change the outcome of a push (a straight push
     #: 1.5 cm off centre turns the box by 0.2 rad over 16 cm). The expert's strategies (centre, 3 cm

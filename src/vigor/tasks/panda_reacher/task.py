@@ -62,6 +62,7 @@ class PandaReacher(TwoTargetReacher):
 
     name = "panda-reacher"
     context_dim = 6
+    action_bound = 0.5  #: rad per step; the demonstrations' increments reach 0.25
     descriptor_variants = ("geometric", "angles", "jointwise")
     #: Two solutions count as distinct when their grasp-target paths are on average 0.1 m apart: twice
     #: the target radius, as the planar threshold (1.0 for targets of radius 0.5).
