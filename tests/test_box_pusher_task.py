@@ -157,3 +157,25 @@ def test_cli_train_tiny(tmp_path: Path) -> None:
     run = tmp_path / "run"
     for name in ("config.yaml", "metrics.csv", "summary.json", "plots/test_policies.png"):
         assert (run / name).exists(), name
+
+
+def test_the_simulations_use_the_runs_threads(monkeypatch):
+    """The batched MuJoCo episodes run on the run's thread count (``--threads``, OMP_NUM_THREADS or the
+    job's cores, as torch's), at most 8; ``VIGOR_SIM_THREADS`` overrides it, a bad value in one line."""
+    from vigor.errors import UserError
+    from vigor.tasks.box_pusher.task import _simulation_threads
+
+    before = torch.get_num_threads()
+    monkeypatch.delenv("VIGOR_SIM_THREADS", raising=False)
+    try:
+        torch.set_num_threads(1)
+        assert _simulation_threads() == 1
+        torch.set_num_threads(2)
+        assert _simulation_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    monkeypatch.setenv("VIGOR_SIM_THREADS", "3")
+    assert _simulation_threads() == 3
+    monkeypatch.setenv("VIGOR_SIM_THREADS", "many")
+    with pytest.raises(UserError, match="VIGOR_SIM_THREADS='many'"):
+        _simulation_threads()

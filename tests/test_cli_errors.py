@@ -212,9 +212,9 @@ def test_evaluate_with_more_samples_than_memory_allows_is_one_line(tmp_path, sma
 
 
 @pytest.mark.parametrize(
-    "option", [["--set", "seed=3"], ["--seed", "3"], ["--demos", "x.npz"], ["--out", "elsewhere"],
-               ["--config", "c.yaml"]],
-    ids=lambda option: option[0],
+    "option", [["--set", "seed=3"], ["--seed", "3"], ["--seed", "0"], ["--demos", "x.npz"],
+               ["--out", "elsewhere"], ["--config", "c.yaml"]],
+    ids=lambda option: " ".join(option),
 )  # fmt: skip
 def test_resume_refuses_what_cannot_change(tmp_path, small_run, option):
     (tmp_path / "c.yaml").write_text("seed: 3\n")
@@ -399,3 +399,68 @@ def test_control_characters_in_an_echoed_value_are_escaped(tmp_path):
     result = vigor("train", "planar-reacher", "--demos", "\x1b[31mred\u202e.npz", cwd=tmp_path)
     assert_one_line_error(result, "\\x1b[31mred\\u202e.npz")
     assert "\x1b" not in result.stderr and "\u202e" not in result.stderr
+
+
+def test_evaluate_and_plot_refuse_a_checkpoint_before_any_iteration(tmp_path, small_run):
+    """EM+D-REX checkpoints when its reward learning ends, at iteration 0: a run killed during its first
+    iteration has no policies to evaluate (evaluating "iteration -1" was a traceback)."""
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    from vigor.runs import RunDirectory
+
+    directory = RunDirectory(run)
+    state = directory.load_checkpoint()
+    directory.save_checkpoint({**state, "iteration": 0})
+    for command in ("evaluate", "plot"):
+        assert_one_line_error(vigor(command, str(run), cwd=tmp_path), "no checkpoint after an iteration")
+
+
+def test_a_resume_that_lengthens_a_run_records_its_new_length(tmp_path, small_run):
+    """`--resume --iterations N` writes N into config.yaml, so the plain `--resume` a stopped run suggests
+    continues to N, not to the old length (a path with brackets prints as typed, no rich markup)."""
+    run = tmp_path / "run[1]"
+    shutil.copytree(small_run, run)
+    result = vigor("train", "--resume", str(run), "--iterations", "3", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert f"run directory: {run}" in result.stderr
+    assert "\niterations: 3\n" in (run / "config.yaml").read_text()
+    assert len((run / "metrics.csv").read_text().splitlines()) == 1 + 3
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["train", "planar-reacher", "--method", "bc-t", "--iterations", "5"], "bc-t trains for bc.epochs"),
+        (["sweep", "figure6", "--partition", "gpu", "--dry-run"], "--partition: a Slurm option"),
+        (["sweep", "figure6", "--launcher", "slurm", "--jobs", "2", "--dry-run"], "--jobs: a local option"),
+    ],
+    ids=["iterations-of-bc", "slurm-option-locally", "jobs-on-slurm"],
+)
+def test_options_a_command_would_ignore_are_one_line(tmp_path, args, fragment):
+    assert_one_line_error(vigor(*args, cwd=tmp_path), fragment)
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_bad_progress_interval_is_one_line_of_the_run_not_of_help(tmp_path):
+    env = {**os.environ, "VIGOR_PROGRESS_INTERVAL_S": "abc"}
+    run = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "--help"], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert run.returncode == 0, run.stderr
+    train = subprocess.run(
+        [sys.executable, "-m", "vigor.cli", "train", "planar-reacher", "--iterations", "1", "--out", "r"],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120,
+    )  # fmt: skip
+    assert_one_line_error(train, "VIGOR_PROGRESS_INTERVAL_S='abc'")
+
+
+def test_a_relative_demos_file_is_recorded_absolute(tmp_path, small_dataset):
+    """resume, evaluate and plot may run in another directory than the training did."""
+    save_dataset(small_dataset, tmp_path / "mine.npz")
+    args = ["--demos", "mine.npz", "--iterations", "1", "--set", "evaluation.samples_per_component=4"]
+    result = vigor("train", "planar-reacher", *args, "--out", "run", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert f"demos: {tmp_path / 'mine.npz'}\n" in (tmp_path / "run" / "config.yaml").read_text()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    assert vigor("evaluate", str(tmp_path / "run"), "--samples", "4", cwd=elsewhere).returncode == 0

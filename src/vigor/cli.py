@@ -37,7 +37,8 @@ METHOD_NAMES = "|".join(names.METHODS)
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")
 app.add_typer(demos_app, name="demos")
-console = Console(stderr=True, soft_wrap=True)  # a note is one line, however long
+#: a note is one line, however long; no markup: paths and values are the user's ("runs/[x]" stays as typed)
+console = Console(stderr=True, soft_wrap=True, markup=False)
 
 
 def printable(text: str) -> str:
@@ -120,7 +121,8 @@ def train(
     _check_arguments(method=method, demos=demos, out=out, resume=resume)
     if resume is not None:
         fixed = {"--config": config, "--set": set_, "--seed": seed, "--demos": demos, "--out": out}
-        given = [name for name, value in fixed.items() if value]
+        # `is not None`: --seed 0 is given too (typer gives a --set never used as None or [])
+        given = [name for name, value in fixed.items() if value is not None and value != []]
         if given:
             raise UserError(
                 f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
@@ -131,6 +133,7 @@ def train(
         for name, given, recorded in (("task", task, resolved.task), ("method", method, resolved.method)):
             if given is not None and given != recorded:
                 raise UserError(f"{resume}: is a {resolved.task}/{resolved.method} run, not {name} {given}")
+        _check_length(resolved.method, iterations)
         if iterations is not None:
             apply_overrides(resolved, {"iterations": iterations}, "--iterations")
         if not (run.checkpoints / "state.pt").exists():
@@ -139,10 +142,14 @@ def train(
         if task is None:
             raise UserError("name the TASK to train on, or --resume a run directory")
         method = "vigor" if method is None else method
+        _check_length(method, iterations)
         resolved = resolve_config(
             task_facts(task).name, method, config, set_, seed=seed, iterations=iterations,
             data={"demos": demos} if demos not in (None, "builtin") else None,
         )  # fmt: skip
+        if resolved.data.demos != "builtin":  # resume, evaluate and plot may run elsewhere (as a spec's)
+            absolute = str(Path(resolved.data.demos).expanduser().absolute())
+            apply_overrides(resolved, {"data": {"demos": absolute}}, "--demos")
         if packaged_config(task, method) is None:
             console.print(
                 f"note: {task} ships no config for {method}; the method's defaults apply (the Planar "
@@ -160,6 +167,16 @@ def train(
         except OSError as error:
             raise UserError(f"--out {out}: cannot create the run directory ({error.strerror})") from None
     _train_with_progress(resolved, run, resume is not None, max_memory)
+
+
+def _check_length(method: str, iterations: int | None) -> None:
+    """``--iterations`` for a method whose length is another setting (BC's epochs, GAIL's steps) is one
+    line naming that setting: it would be ignored."""
+    length = names.method_facts(method).training
+    if iterations is not None and length != "iterations":
+        raise UserError(
+            f"--iterations: {method} trains for {length}, not iterations (a new run takes --set {length}=N)"
+        )
 
 
 def _check_arguments(**values: str | Path | None) -> None:
@@ -394,6 +411,13 @@ def sweep(
         )
     if launcher not in ("local", "slurm"):
         raise UserError(f"--launcher {launcher}: expected local or slurm")
+    slurm_options = {"--partition": partition, "--time-min": time_min, "--mem-gb": mem_gb,
+                     "--cpus-per-task": cpus_per_task}  # fmt: skip
+    given = [name for name, value in slurm_options.items() if value is not None]
+    if launcher == "local" and given:  # a forgotten --launcher slurm would run the grid on this machine
+        raise UserError(f"{given[0]}: a Slurm option; add --launcher slurm (or drop it to run here)")
+    if launcher == "slurm" and jobs is not None:
+        raise UserError("--jobs: a local option; Slurm runs each run as its own job (--cpus-per-task)")
     if jobs is not None and jobs < 1:
         raise UserError(f"--jobs {jobs}: must be at least 1")
     loaded = select_runs(load_spec(spec, out), only)
@@ -454,7 +478,7 @@ def reproduce(
         runs = "1 run is" if count == 1 else f"{count} runs are"
         console.print(f"note: {runs} not done: {', '.join(drawn.missing)}")
     if drawn.note:
-        console.print(f"note: {drawn.note}", markup=False)
+        console.print(f"note: {drawn.note}")
 
 
 def _sweep_status(spec: SweepSpec) -> None:

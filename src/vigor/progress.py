@@ -6,6 +6,7 @@ show the remaining time of :class:`RemainingTime`.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -13,8 +14,30 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-#: Seconds between the plain progress lines (``VIGOR_PROGRESS_INTERVAL_S`` sets it; the tests use 1).
-PROGRESS_INTERVAL_S = float(os.environ.get("VIGOR_PROGRESS_INTERVAL_S", "30"))
+from vigor.errors import UserError
+
+#: Seconds between the plain progress lines, unless ``VIGOR_PROGRESS_INTERVAL_S`` says otherwise (the tests
+#: use 1; :func:`progress_interval_s`).
+PROGRESS_INTERVAL_S = 30.0
+INTERVAL_VARIABLE = "VIGOR_PROGRESS_INTERVAL_S"
+
+
+def progress_interval_s() -> float:
+    """Seconds between the plain progress lines: ``VIGOR_PROGRESS_INTERVAL_S`` (read when a run starts, so a
+    bad value is one line of the command that needs it, never of ``vigor --help``), else
+    :data:`PROGRESS_INTERVAL_S`."""
+    text = os.environ.get(INTERVAL_VARIABLE, "").strip()
+    if not text:
+        return PROGRESS_INTERVAL_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 <= value < math.inf:
+        raise UserError(
+            f"{INTERVAL_VARIABLE}={text[:20]!r}: give the seconds between progress lines (0 or more)"
+        )
+    return value
 
 
 class RemainingTime:
@@ -94,11 +117,12 @@ class BarProgress:
 
 class PlainProgress:
     """A run's progress callback ``(completed, total, metrics row)`` that prints a line on stderr every
-    :data:`PROGRESS_INTERVAL_S` seconds and at the end: done of total, elapsed and remaining time
+    :func:`progress_interval_s` seconds and at the end: done of total, elapsed and remaining time
     (:class:`RemainingTime`), the last test success."""
 
     def __init__(self, name: str, unit: str, now: Callable[[], float] = time.monotonic) -> None:
         self.name, self.unit, self.now = name, unit, now
+        self.interval = progress_interval_s()
         self.started = self.last = now()
         self.remaining = RemainingTime()
         self.success = "-"
@@ -108,7 +132,7 @@ class PlainProgress:
         self.remaining.update(completed, now)
         if (success := row.get("test/success_rate")) is not None:
             self.success = f"{success:.2f}"
-        if now - self.last < PROGRESS_INTERVAL_S and completed < total:
+        if now - self.last < self.interval and completed < total:
             return
         self.last = now
         print(

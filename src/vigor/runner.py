@@ -59,7 +59,9 @@ def train(
     limit = memory_limit_bytes(max_memory_gib)
     check_memory(method, limit)
     with run.lock():
-        if not resume:
+        # a resume may lengthen the run (--iterations): config.yaml says so from then on, so that a later
+        # plain --resume (the hint a stopped run prints) continues to the new length, not the old one
+        if not resume or config.to_dict() != read_run_config(run).to_dict():
             run.write_config(config)
         return run_method(method, run, resume=resume, progress=progress, memory_limit=limit)
 

@@ -406,7 +406,8 @@ def evaluate_checkpoint(method: Method, run: RunDirectory) -> dict[str, PolicyEv
     iteration that produced them (``vigor evaluate`` and ``vigor plot``)."""
     method.setup()
     checkpoint = run.load_checkpoint()
-    if checkpoint is None or "iteration" not in checkpoint:
+    # a checkpoint of iteration 0 is one before any (EM+D-REX writes one when its reward learning ends)
+    if checkpoint is None or not checkpoint.get("iteration"):
         raise UserError(f"{run.checkpoints}: no checkpoint after an iteration (has the run completed one?)")
     check_checkpoint(run, method.config, checkpoint)
     iteration = restore(method, run, checkpoint)

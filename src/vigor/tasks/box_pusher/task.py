@@ -65,6 +65,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vigor.errors import UserError
 from vigor.promp import ProMP, linspace_centres
 from vigor.tasks.base import ArrayLike, Task, as_tensor
 from vigor.tasks.box_pusher.panda_execution import simulate_panda
@@ -141,14 +142,14 @@ def target_poses(contexts: ArrayLike) -> torch.Tensor:
 
 
 def _simulation_threads() -> int:
-    """Threads for batched episodes: ``VIGOR_SIM_THREADS`` or the CPUs this process may use (at most 8)."""
-    if "VIGOR_SIM_THREADS" in os.environ:
-        return max(1, int(os.environ["VIGOR_SIM_THREADS"]))
-    try:
-        available = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        available = os.cpu_count() or 1
-    return max(1, min(8, available))
+    """Threads for batched episodes: ``VIGOR_SIM_THREADS``, else the run's torch threads (``--threads``,
+    ``OMP_NUM_THREADS`` or the job's cores, :func:`vigor.runtime.configure_threads`), at most 8."""
+    text = os.environ.get("VIGOR_SIM_THREADS", "").strip()
+    if text:
+        if not text.isdigit() or not 1 <= int(text) <= 4096:
+            raise UserError(f"VIGOR_SIM_THREADS={text[:20]!r}: give a whole number of threads from 1 to 4096")
+        return int(text)
+    return max(1, min(8, torch.get_num_threads()))
 
 
 class BoxPusher(Task):
