@@ -7,7 +7,8 @@ import sys
 
 import numpy as np
 
-from vigor.demos.dataset import load_dataset
+from vigor.demos.dataset import load_dataset, save_dataset
+from vigor.files import FILE_MODE
 from vigor.tasks import get_task
 
 
@@ -40,6 +41,22 @@ def test_generate_then_show(tmp_path):
     assert "expert success_rate" in shown.stdout and "1.0000" in shown.stdout
     assert "expert distinct_solutions" in shown.stdout
     assert (tmp_path / "demos.png").stat().st_size > 1000
+    # readable by whoever may read a file this process creates (a temporary file's 0600 is not kept)
+    assert (tmp_path / "synthetic.npz").stat().st_mode & 0o777 == FILE_MODE
+
+    # descriptors of another variant: `train` takes such a file (and drops them), so `show` shows it
+    linkwise = get_task("planar-reacher", "linkwise")
+    dataset.descriptors = (
+        linkwise.descriptors(
+            dataset.trajectories.reshape(-1, 30, 5), np.repeat(dataset.demo_contexts, 3, axis=0)
+        )
+        .numpy()
+        .reshape(4, 3, 30, -1)
+    )
+    save_dataset(dataset, tmp_path / "linkwise.npz")
+    shown = vigor("demos", "show", "linkwise.npz", cwd=tmp_path)
+    assert shown.returncode == 0, shown.stderr
+    assert "[4, 3, 30, 20]" in shown.stdout
 
 
 def test_import_original_and_train_on_it(tmp_path, human_planar):

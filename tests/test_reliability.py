@@ -23,6 +23,7 @@ from typer.testing import CliRunner
 from vigor.cli import app
 from vigor.demos.dataset import load_dataset
 from vigor.errors import UserError
+from vigor.files import FILE_MODE
 from vigor.runner import resolve_config, train
 from vigor.runs import RunDirectory, framed_checkpoint
 
@@ -271,7 +272,7 @@ def test_a_full_disk_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
                 return FullDisk(handle)
         return handle
 
-    monkeypatch.setattr("vigor.runs.open", open_on_full_disk, raising=False)
+    monkeypatch.setattr("vigor.files.open", open_on_full_disk, raising=False)
     with pytest.raises(UserError) as error:
         train(config, out)
     assert "no space left on device" in str(error.value) and "\n" not in str(error.value)
@@ -348,6 +349,8 @@ def test_dataset_members_are_checked_before_they_are_read(tmp_path, members, mes
 def test_summary_is_written_atomically(finished_run):
     assert json.loads((finished_run / "summary.json").read_text())["iterations"] == 2
     assert not list(finished_run.glob(".*.tmp"))
+    for name in ("summary.json", "config.yaml", "metrics.csv", "checkpoints/state.pt"):
+        assert (finished_run / name).stat().st_mode & 0o777 == FILE_MODE, name  # not a temporary's 0600
 
 
 # ------------------------------------------------------------------------------------------ settings

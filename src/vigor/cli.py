@@ -170,13 +170,10 @@ def train(
 
 
 def _check_length(method: str, iterations: int | None) -> None:
-    """``--iterations`` for a method whose length is another setting (BC's epochs, GAIL's steps) is one
-    line naming that setting: it would be ignored."""
+    """``--iterations`` of a method whose length is another setting (BC's epochs, GAIL's steps)."""
     length = names.method_facts(method).training
-    if iterations is not None and length != "iterations":
-        raise UserError(
-            f"--iterations: {method} trains for {length}, not iterations (a new run takes --set {length}=N)"
-        )
+    if iterations is not None and length != "iterations":  # it would be ignored
+        raise UserError(f"--iterations: {method} trains for {length} (a new run takes --set {length}=N)")
 
 
 def _check_arguments(**values: str | Path | None) -> None:
@@ -208,18 +205,14 @@ def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_
 
 
 def _print_summary(summary: dict) -> None:
-    from vigor.tasks import get_task
+    from vigor.runner import summary_table
 
-    table = Table(title=f"{summary['method']} on {summary['task']} (seed {summary['seed']})")
-    table.add_column("split")
-    headline = ("success_rate", *get_task(summary["task"]).headline_metrics, "distinct_solutions")
-    keys = tuple(k for k in headline if any(k in summary.get(split, {}) for split in ("train", "test")))
-    for key in keys:
-        table.add_column(key)
-    for split in ("train", "test", "expert"):
-        if split in summary:
-            values = summary[split]
-            table.add_row(split, *(f"{values[k]:.3f}" if k in values else "-" for k in keys))
+    header, rows = summary_table(summary)
+    table = Table(
+        "split", *header, title=f"{summary['method']} on {summary['task']} (seed {summary['seed']})"
+    )
+    for row in rows:
+        table.add_row(*row)
     Console().print(table)
 
 
@@ -335,34 +328,18 @@ def demos_show(
 ) -> None:
     """Summarise a dataset (shapes, expert metrics, versatility) and plot its demonstrations."""
     _threads()
-    from vigor.demos.dataset import load_dataset
-    from vigor.evaluation import evaluate_expert
-    from vigor.plots import check_figure_path, plot_demonstrations
-    from vigor.tasks import get_task, task_spec
+    from vigor.plots import check_figure_path
+    from vigor.runner import describe_dataset, plot_dataset
 
     if plot_file is not None:
         check_figure_path(plot_file)  # before the work, not after the table
-    dataset = load_dataset(file)
-    task = get_task(dataset.task)
-    dataset = load_dataset(file, task)
-    contexts = dataset.demo_contexts
-    table = Table(title=f"{file} ({dataset.task})")
-    table.add_column("field")
-    table.add_column("value")
-    table.add_row("source", dataset.source)
-    table.add_row("contexts", str(list(dataset.contexts.shape)))
-    table.add_row("contexts with demonstrations", str(len(dataset.demo_context_ids)))
-    for name in ("trajectories", "weights", "descriptors"):
-        value = getattr(dataset, name)
-        table.add_row(name, "-" if value is None else str(list(value.shape)))
-    for key, value in evaluate_expert(task, dataset.trajectories, contexts).items():
-        table.add_row(f"expert {key}", f"{value:.4f}")
+    dataset, task, rows = describe_dataset(file)
+    table = Table("field", "value", title=f"{file} ({dataset.task})")
+    for row in rows:
+        table.add_row(*row)
     Console().print(table)
     plot_file = plot_file or file.with_suffix(".png")
-    flat = dataset.trajectories.reshape(-1, *dataset.trajectories.shape[2:])
-    paths = task.end_effector_path(flat).numpy().reshape(*dataset.trajectories.shape[:2], task.num_steps, -1)
-    spec = task_spec(dataset.task)
-    plot_demonstrations(spec, task, paths, contexts, plot_file, title=f"{dataset.task}: {dataset.source}")
+    plot_dataset(dataset, task, plot_file)
     console.print(f"plot: {plot_file}")
 
 

@@ -17,16 +17,18 @@ from typing import Any
 
 from vigor.config import Config, apply_overrides
 from vigor.demos import load_demos
+from vigor.demos.dataset import DemoDataset, load_dataset
 from vigor.demos.split import ExperimentData, split_data
 from vigor.errors import UserError
-from vigor.evaluation import PolicyEvaluation
+from vigor.evaluation import PolicyEvaluation, evaluate_expert
 from vigor.methods import method_class
 from vigor.methods.driver import Method, ProgressCallback, evaluate_checkpoint
 from vigor.methods.driver import train as run_method
+from vigor.plots import plot_demonstrations
 from vigor.runs import RunDirectory
 from vigor.runtime import available_memory_bytes, resident_bytes
 from vigor.settings import read_run_config, resolve_config
-from vigor.tasks import get_task
+from vigor.tasks import get_task, task_spec
 from vigor.tasks.base import Task
 
 
@@ -128,3 +130,43 @@ __all__ = [
     "DEFAULT_MEMORY_FRACTION", "MAX_MEMORY_VARIABLE", "check_memory", "estimated_peak_bytes", "evaluate_run",
     "memory_limit_bytes", "prepare", "read_run_config", "resolve_config", "train",
 ]  # fmt: skip
+
+
+def describe_dataset(file: Path | str) -> tuple[DemoDataset, Task, list[tuple[str, str]]]:
+    """The dataset in ``file``, its task, and what ``vigor demos show`` tabulates of it: the source, the
+    shapes and the experts' metrics (``(field, value)`` rows). Descriptors of another variant than the
+    task's default load, as ``vigor train`` takes them (it drops them: :func:`vigor.demos.load_demos`)."""
+    task = get_task(load_dataset(file).task)
+    dataset = load_dataset(file, task, check_descriptor_features=False)
+    rows = [
+        ("source", dataset.source),
+        ("contexts", str(list(dataset.contexts.shape))),
+        ("contexts with demonstrations", str(len(dataset.demo_context_ids))),
+    ]
+    for name in ("trajectories", "weights", "descriptors"):
+        value = getattr(dataset, name)
+        rows.append((name, "-" if value is None else str(list(value.shape))))
+    for key, value in evaluate_expert(task, dataset.trajectories, dataset.demo_contexts).items():
+        rows.append((f"expert {key}", f"{value:.4f}"))
+    return dataset, task, rows
+
+
+def plot_dataset(dataset: DemoDataset, task: Task, file: Path | str) -> None:
+    """Draw the end-effector paths of every demonstration of ``dataset`` into ``file`` (``demos show``)."""
+    flat = dataset.trajectories.reshape(-1, *dataset.trajectories.shape[2:])
+    paths = task.end_effector_path(flat).numpy().reshape(*dataset.trajectories.shape[:2], task.num_steps, -1)
+    title = f"{dataset.task}: {dataset.source}"
+    plot_demonstrations(task_spec(dataset.task), task, paths, dataset.demo_contexts, Path(file), title=title)
+
+
+def summary_table(summary: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """The columns and rows of the table ``vigor train`` prints of a ``summary.json``: per split (train,
+    test, experts) the success rate, the task's headline metrics and the distinct solutions."""
+    headline = ("success_rate", *get_task(summary["task"]).headline_metrics, "distinct_solutions")
+    keys = [key for key in headline if any(key in summary.get(split, {}) for split in ("train", "test"))]
+    rows = [
+        [split, *(f"{summary[split][k]:.3f}" if k in summary[split] else "-" for k in keys)]
+        for split in ("train", "test", "expert")
+        if split in summary
+    ]
+    return keys, rows

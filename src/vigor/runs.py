@@ -33,7 +33,6 @@ import math
 import os
 import pickle
 import re
-import tempfile
 import time
 import warnings
 import zipfile
@@ -48,6 +47,7 @@ import yaml
 from vigor import __version__
 from vigor.config import Config, read_yaml
 from vigor.errors import UserError, write_problem, writing
+from vigor.files import write_atomically
 
 CHECKPOINT = "state.pt"
 LOCK = ".lock"
@@ -372,30 +372,6 @@ class RunDirectory:
     def _write_failed(self, file: Path, error: OSError) -> UserError:
         intact = f"the last checkpoint is intact, {self.resume_hint()}"
         return UserError(f"{file}: cannot write ({write_problem(error)}); {intact}")
-
-
-def write_atomically(target: Path, data: bytes | memoryview) -> None:
-    """Write to a temporary file beside ``target``, flush it and its folder to disk, then rename it over
-    ``target``: a reader sees the old file or the new one, never a part (``OSError`` when it fails, with
-    ``target`` untouched and the temporary file removed)."""
-    # a fresh name per writer, so that two processes writing one file never share a temporary file
-    descriptor, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    os.close(descriptor)
-    temporary = Path(name)
-    try:
-        with open(temporary, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, target)
-        folder = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(folder)
-        finally:
-            os.close(folder)
-    except OSError:
-        temporary.unlink(missing_ok=True)
-        raise
 
 
 def _format(value: Any) -> Any:

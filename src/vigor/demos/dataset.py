@@ -27,8 +27,7 @@ problem, which the CLI prints without a traceback.
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +35,7 @@ import numpy as np
 
 from vigor.arrays import read_npz
 from vigor.errors import UserError
+from vigor.files import write_atomically
 from vigor.tasks import TASKS, get_task
 from vigor.tasks.base import Task
 
@@ -122,19 +122,13 @@ def save_dataset(dataset: DemoDataset, path: str | Path) -> None:
         value = getattr(dataset, key)
         if value is not None:
             arrays[key] = _float_array(value, key, where)
+    buffer = io.BytesIO()
+    # A file object, not a name: np.savez would append ".npz" to a name without it. No allow_pickle=False
+    # here: numpy < 2.1 would store it as an array; the dtype checks above already rule out object arrays.
+    np.savez_compressed(buffer, **arrays)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as file:
-                # A file object, not a name: np.savez would append ".npz" to a name without it. No
-                # allow_pickle=False here: numpy < 2.1 would store it as an array; the dtype checks above
-                # already rule out object arrays.
-                np.savez_compressed(file, **arrays)
-            os.replace(temporary, path)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+        write_atomically(path, buffer.getbuffer())
     except OSError as error:
         raise UserError(f"{where}: cannot write ({error.strerror or error})") from None
 

@@ -117,8 +117,7 @@ def replay_transitions(
         noise = noise_std * rng.standard_normal((num_episodes, T, batch.action_size))
         noise[: len(trajectories)] = 0.0  # the clean replay
     else:
-        planned = batch.actions_of(plans)  # [M, T, A]: the demonstrations' own finite differences
-        _check_within_bound(planned, batch.action_bound, batch.episodes.task.name)
+        planned = _within_bound(batch.actions_of(plans), batch)  # [M, T, A]: the demos' own differences
     bound = batch.action_bound
     steps = []
     for t in range(T):
@@ -148,10 +147,11 @@ def replay_transitions(
     )
 
 
-def _check_within_bound(planned: np.ndarray, bound: float, task: str) -> None:
-    """Refuse demonstrations ``[M, T, A]`` whose steps exceed the action space's ``bound``: the replay would
-    execute the clipped action (as the environment clips every action) under the unclipped label, so the
-    observations would come from another path than the labels'."""
+def _within_bound(planned: np.ndarray, batch: EnvBatch) -> np.ndarray:
+    """The actions ``[M, T, A]`` of the demonstrations, refused when a step exceeds the action space's bound:
+    the replay would execute the clipped action (as the environment clips every action) under the
+    unclipped label, so the observations would come from another path than the labels'."""
+    bound, task = batch.action_bound, batch.episodes.task.name
     largest = np.abs(planned).max(initial=0.0)
     if largest > bound:
         demo, step, _ = np.unravel_index(np.abs(planned).argmax(), planned.shape)
@@ -160,6 +160,7 @@ def _check_within_bound(planned: np.ndarray, bound: float, task: str) -> None:
             f"environment's action bound {bound:g} (the task's action_bound): its replay would execute "
             "clipped actions under unclipped labels"
         )
+    return planned
 
 
 def experiment_transitions(task: str | Task, data: ExperimentData, **options: Any) -> ExpertTransitions:

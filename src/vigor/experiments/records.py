@@ -16,7 +16,7 @@ from typing import Any
 
 from vigor.errors import UserError, writing
 from vigor.experiments.spec import SweepRun, SweepSpec
-from vigor.runs import write_atomically
+from vigor.files import write_atomically
 
 #: Largest failure record a reader takes (a record is an error message and a traceback).
 MAX_RECORD_BYTES = 1 << 20
