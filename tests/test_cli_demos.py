@@ -105,3 +105,25 @@ def test_import_original_and_train_on_it(tmp_path, human_planar):
         cwd=tmp_path,
     )
     assert trained.returncode == 0, trained.stderr
+
+
+def test_generate_box_pusher_with_the_defaults_writes_the_builtin_data(tmp_path):
+    """With no count and no seed `demos generate` writes what `--demos builtin` trains on (the Box Pusher's:
+    six demonstration contexts of its packaged file), not a fresh search of the expert; counts its
+    expert cannot serve are one line."""
+    from vigor.demos import builtin_dataset
+
+    result = vigor("demos", "generate", "box-pusher", "--out", "b.npz", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    written, builtin = load_dataset(tmp_path / "b.npz"), builtin_dataset(get_task("box-pusher"))
+    np.testing.assert_array_equal(written.trajectories, builtin.trajectories)
+    np.testing.assert_array_equal(written.contexts, builtin.contexts)
+    assert f"wrote b.npz: {builtin.trajectories.shape[0]} contexts" in result.stderr
+    bad = vigor("demos", "generate", "box-pusher", "--out", "c.npz", "--contexts", "10", "--demo-contexts",
+                "5", "--demos", "2", cwd=tmp_path)  # fmt: skip
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert (
+        bad.stderr.strip().startswith("error: the box-pusher synthetic expert: ")
+        and "multiple of 6" in bad.stderr
+    )
+    assert not (tmp_path / "c.npz").exists()

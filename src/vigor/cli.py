@@ -286,15 +286,15 @@ def demos_generate(
     from vigor.demos.builtin import BUILTIN_SEED, builtin_dataset, check_generated_counts
     from vigor.tasks import get_task, task_spec
 
-    task_ = get_task(task)
+    task_, given = get_task(task), (contexts, demo_contexts, demos)
     layout = task_spec(task).builtin.layout
-    contexts = layout[0] if contexts is None else contexts
-    demo_contexts = layout[1] if demo_contexts is None else demo_contexts
-    demos = layout[2] if demos is None else demos
-    check_generated_counts(task_, contexts, demo_contexts, demos, seed)
-    dataset = builtin_dataset(task_, contexts, demo_contexts, demos, BUILTIN_SEED if seed is None else seed)
+    check_generated_counts(task_, *(d if g is None else g for g, d in zip(given, layout, strict=True)), seed)
+    # the counts not given stay None: with none given and no seed, the built-in dataset itself (which may
+    # be a packaged file: the Box Pusher's six demonstration contexts of it), as --demos builtin reads it
+    dataset = builtin_dataset(task_, *given, BUILTIN_SEED if seed is None else seed)
     save_dataset(dataset, out)
-    console.print(f"wrote {out}: {demo_contexts} contexts x {demos} demonstrations of {task}")
+    shown, count = dataset.trajectories.shape[:2]
+    console.print(f"wrote {out}: {shown} contexts x {count} demonstrations of {task}")
 
 
 @demos_app.command("import-original")

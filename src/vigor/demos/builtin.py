@@ -73,13 +73,18 @@ def builtin_dataset(
     key = (task.name, task.descriptor, num_contexts, num_demo_contexts, demos_per_context, seed)
     if key not in _cache:
         rng = np.random.default_rng(seed)
-        if builtin.contexts_and_demos is not None:
-            contexts, demos = builtin.contexts_and_demos(
-                task, num_contexts, num_demo_contexts, demos_per_context, rng
-            )
-        else:
-            contexts = task.sample_contexts(num_contexts, rng)
-            demos = task_spec(task.name).expert(task, contexts[:num_demo_contexts], demos_per_context, rng)
+        try:  # the experts refuse counts they cannot serve and contexts they cannot solve
+            if builtin.contexts_and_demos is not None:
+                contexts, demos = builtin.contexts_and_demos(
+                    task, num_contexts, num_demo_contexts, demos_per_context, rng
+                )
+            else:
+                contexts = task.sample_contexts(num_contexts, rng)
+                demos = task_spec(task.name).expert(
+                    task, contexts[:num_demo_contexts], demos_per_context, rng
+                )
+        except (ValueError, RuntimeError) as error:
+            raise UserError(f"the {task.name} synthetic expert: {error}") from None
         flat = demos.trajectories.reshape(-1, *demos.trajectories.shape[2:])
         descriptors = task.descriptors(flat, np.repeat(contexts[:num_demo_contexts], demos_per_context, 0))
         _cache[key] = DemoDataset(
