@@ -464,3 +464,18 @@ def test_a_relative_demos_file_is_recorded_absolute(tmp_path, small_dataset):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     assert vigor("evaluate", str(tmp_path / "run"), "--samples", "4", cwd=elsewhere).returncode == 0
+
+
+def test_a_dataset_regenerated_under_the_runs_file_name_is_refused(tmp_path, small_dataset):
+    """A checkpoint's policies belong to the contexts of its split, in order: a file rewritten with other
+    demonstrations (another seed) at the same path would pass every shape check, so the checkpoint
+    records the digest of its split and demonstrations, and resume, evaluate and plot compare it."""
+    save_dataset(small_dataset, tmp_path / "mine.npz")
+    args = ["--demos", "mine.npz", "--iterations", "1", "--set", "evaluation.samples_per_component=4"]
+    assert vigor("train", "planar-reacher", *args, "--out", "run", cwd=tmp_path).returncode == 0
+    other = builtin_dataset(
+        get_task("planar-reacher"), num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=7
+    )
+    save_dataset(other, tmp_path / "mine.npz")
+    for command in (["train", "--resume", "run", "--iterations", "2"], ["evaluate", "run"]):
+        assert_one_line_error(vigor(*command, cwd=tmp_path), "was made from other demonstrations")

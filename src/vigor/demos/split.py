@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,15 @@ class ExperimentData:
     def contexts(self) -> np.ndarray:
         """All contexts, train first: ``[Ct + Cs, c]``."""
         return np.concatenate((self.train_contexts, self.test_contexts))
+
+    def digest(self) -> str:
+        """sha256 (hex) of the split and the demonstrations: what a checkpoint's policies, one per context
+        in this order, were trained on (a dataset file regenerated at the same path changes it)."""
+        content = hashlib.sha256()
+        for array in (self.train_ids, self.test_ids, self.train_contexts, self.test_contexts,
+                      self.expert_trajectories):  # fmt: skip
+            content.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        return content.hexdigest()
 
 
 def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) -> ExperimentData:

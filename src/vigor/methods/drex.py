@@ -277,7 +277,11 @@ class Drex(Method):
 
         def save_partial(fit_state: dict) -> None:
             run.save_checkpoint(
-                {"reward_fit": fit_state, "elapsed_s": clock(), "made_from": provenance(self.config)}
+                {
+                    "reward_fit": fit_state,
+                    "elapsed_s": clock(),
+                    "made_from": provenance(self.config, self.data),
+                }
             )
             if stop_requested():
                 raise interrupted(run, "during reward learning")

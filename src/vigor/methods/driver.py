@@ -176,10 +176,11 @@ class Method(ABC):
 RESUMABLE_CHANGES = ("iterations", "evaluation.", "training.", "discriminator.chunk_size", "data.demos")
 
 
-def provenance(config: Config) -> dict[str, Any]:
+def provenance(config: Config, data: ExperimentData) -> dict[str, Any]:
     """What a checkpoint records about the run that made it: task, method and every setting that shapes
-    its state (``config.yaml``'s values except :data:`RESUMABLE_CHANGES`), flattened to ``key: value``."""
-    flat: dict[str, Any] = {}
+    its state (``config.yaml``'s values except :data:`RESUMABLE_CHANGES`), flattened to ``key: value``,
+    and the digest of its split and demonstrations (``data.digest``: the file may move, not change)."""
+    flat: dict[str, Any] = {"data.digest": data.digest()}
 
     def walk(values: dict[str, Any], prefix: str) -> None:
         for key, value in values.items():
@@ -192,13 +193,20 @@ def provenance(config: Config) -> dict[str, Any]:
     return flat
 
 
-def check_checkpoint(run: RunDirectory, config: Config, checkpoint: dict[str, Any]) -> None:
-    """Refuse, with one line, a checkpoint made by another run than ``config.yaml`` describes, or one
-    whose rows are missing."""
+def check_checkpoint(run: RunDirectory, method: Method, checkpoint: dict[str, Any]) -> None:
+    """Refuse, with one line, a checkpoint made by another run than ``config.yaml`` describes (or from
+    other demonstrations), or one whose rows are missing."""
     recorded = checkpoint.get("made_from")
     if not isinstance(recorded, dict):
         raise run.damaged("checkpoints/state.pt", "records no run it was made from (another vigor version?)")
-    ours = provenance(config)
+    ours = provenance(method.config, method.data)
+    if "data.digest" not in recorded:  # made before checkpoints recorded it: the settings still must agree
+        ours.pop("data.digest")
+    elif recorded["data.digest"] != ours["data.digest"]:
+        raise run.damaged(
+            "checkpoints/state.pt",
+            f"was made from other demonstrations or another split than {method.config.data.demos} gives now",
+        )
     for key in sorted(set(recorded) | set(ours)):
         if recorded.get(key) != ours.get(key):
             raise run.damaged(
@@ -244,7 +252,7 @@ def _train(
     method.setup()
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
-        check_checkpoint(run, config, checkpoint)
+        check_checkpoint(run, method, checkpoint)
     elapsed_s = checkpoint.get("elapsed_s", 0.0) if checkpoint is not None else 0.0
     if not isinstance(elapsed_s, (int, float)) or not 0 <= elapsed_s < float("inf"):
         raise run.damaged("checkpoints/state.pt", f"damaged state (elapsed_s={elapsed_s!r})")
@@ -261,7 +269,7 @@ def _train(
                 "iteration": iteration,
                 "elapsed_s": clock(),
                 "torch_rng": torch.get_rng_state(),
-                "made_from": provenance(config),
+                "made_from": provenance(config, method.data),
             }
         )
 
@@ -409,7 +417,7 @@ def evaluate_checkpoint(method: Method, run: RunDirectory) -> dict[str, PolicyEv
     # a checkpoint of iteration 0 is one before any (EM+D-REX writes one when its reward learning ends)
     if checkpoint is None or not checkpoint.get("iteration"):
         raise UserError(f"{run.checkpoints}: no checkpoint after an iteration (has the run completed one?)")
-    check_checkpoint(run, method.config, checkpoint)
+    check_checkpoint(run, method, checkpoint)
     iteration = restore(method, run, checkpoint)
     return method.evaluate(iteration - 1)[1]
 
