@@ -1,4 +1,4 @@
-"""The ``vigor`` command line: train, evaluate, plot, demos.
+"""The vigor command line: train, settings, evaluate, plot, demos, sweep, reproduce.
 
 Bad input (missing or malformed files, wrong shapes, unknown config keys, ...) prints one line naming the
 file or option and the problem, and exits with status 2.
@@ -99,7 +99,7 @@ def train(
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config key: key=value.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
     iterations: Annotated[
-        int | None, typer.Option(help="Number of iterations (default: the paper's).")
+        int | None, typer.Option(help="Iterations (the paper's by default; not BC's epochs, GAIL's steps).")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default runs/TASK-METHOD-seedN-TIME).")
