@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vigor.demos import load_demos
 from vigor.demos.builtin import builtin_dataset
@@ -20,10 +22,11 @@ from vigor.demos.dataset import (
     validate_dataset,
 )
 from vigor.demos.original import import_original
-from vigor.demos.split import expert_descriptors
+from vigor.demos.split import balanced, expert_descriptors, split_data
 from vigor.errors import UserError
 from vigor.runner import prepare, resolve_config
 from vigor.tasks import TASKS
+from vigor.tasks.box_pusher import packaged_dataset_path
 from vigor.tasks.planar_reacher import PlanarReacher
 
 # The shared folder sits beside the repository (../shared); the data must never be copied into the project.
@@ -529,3 +532,48 @@ def test_import_errors_about_folder_task_and_source(task: PlanarReacher, tmp_pat
     with pytest.raises(UserError) as error:
         import_original(tmp_path, OtherTask())
     assert_one_line_error(error, tmp_path, "no importer for task 'other-task'")
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    available=st.lists(st.integers(1, 6), min_size=1, max_size=6),
+    fraction=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_a_balanced_draw_is_as_even_as_the_strata_allow(available, fraction, seed) -> None:
+    strata = np.repeat(np.arange(len(available)), available)
+    rng = np.random.default_rng(seed)
+    k = int(round(fraction * len(strata)))
+    chosen = rng.choice(len(strata), k, replace=False)
+    result = balanced(chosen, strata, rng)
+    assert len(result) == k and len(set(result.tolist())) == k
+    counts = np.bincount(strata[result], minlength=len(available))
+    # as even as possible: no stratum with candidates left has two fewer than another
+    short = counts < np.array(available)
+    assert not short.any() or counts.max() - counts[short].min() <= 1
+    was = np.bincount(strata[chosen], minlength=len(available))
+    was_short = was < np.array(available)
+    if not was_short.any() or was.max() - was[was_short].min() <= 1:
+        np.testing.assert_array_equal(result, chosen)  # a balanced draw is kept, order included
+
+
+def test_box_pusher_train_contexts_are_balanced_over_its_strata() -> None:
+    """C.3: the training contexts are balanced over the correlation of sideways shift and rotation. With
+    the packaged file and the paper's 24 train contexts every (residual third, side) stratum gets 4; the
+    built-in data's 6 contexts are one per stratum, so its splits are the draws they always were."""
+    task = TASKS["box-pusher"].make()
+    full = load_dataset(packaged_dataset_path(), task)
+    assert np.array_equal(task.context_strata(full.contexts[:12]), np.tile(np.arange(6), 2))
+    for seed in range(5):
+        config = resolve_config(
+            "box-pusher", "vigor", seed=seed, overrides=["data.num_train_contexts=24"],
+            data={"demos": str(packaged_dataset_path())},
+        )  # fmt: skip
+        data = split_data(config, task, full, "packaged")
+        assert np.bincount(task.context_strata(data.train_contexts), minlength=6).tolist() == [4] * 6
+        builtin = split_data(
+            resolve_config("box-pusher", "vigor", seed=seed), task, load_demos("builtin", task), "b"
+        )
+        rng = np.random.default_rng(seed)
+        [rng.permutation(3) for _ in range(6)]
+        np.testing.assert_array_equal(builtin.train_ids, rng.choice(6, 6, replace=False))

@@ -49,7 +49,9 @@ class ExperimentData:
 
 
 def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) -> ExperimentData:
-    """Draw train contexts among those with demonstrations and test contexts among the rest.
+    """Draw train contexts among those with demonstrations and test contexts among the rest; the train
+    contexts as even over the task's strata as the data allows, where it has strata (:func:`balanced`,
+    ``Task.context_strata``: the Box Pusher's).
 
     Each context's demonstrations are shuffled before the first ``demos_per_context`` are kept, all from
     one generator seeded by ``config.seed`` (as in the original code, the same seed gives every method the
@@ -72,6 +74,9 @@ def split_data(config: Config, task: Task, dataset: DemoDataset, source: str) ->
         raise UserError(f"{source}: has no ProMP weights; use --set data.demonstrations=raw")
     order = np.stack([rng.permutation(num_demos) for _ in range(num_demo_contexts)])
     chosen = rng.choice(num_demo_contexts, data.num_train_contexts, replace=False)
+    strata = task.context_strata(dataset.demo_contexts)
+    if strata is not None:
+        chosen = balanced(chosen, strata, rng)
     train_ids = dataset.demo_context_ids[chosen]
     remaining = np.setdiff1d(np.arange(len(dataset.contexts)), train_ids)
     if data.num_test_contexts > len(remaining):
@@ -114,3 +119,34 @@ def expert_descriptors(task: Task, data: ExperimentData) -> torch.Tensor:
     Ct, n = data.expert_trajectories.shape[:2]
     flat = data.expert_trajectories.reshape(Ct * n, *data.expert_trajectories.shape[2:])
     return task.descriptors(flat, np.repeat(data.train_contexts, n, axis=0))
+
+
+def _even_shares(available: np.ndarray, k: int, priority: np.ndarray) -> np.ndarray:
+    """``k`` picks spread over strata of ``available [S]`` candidates as evenly as they allow (water
+    filling: each pick to a stratum with the fewest so far and candidates left, ties by ``priority``)."""
+    share = np.zeros(len(available), dtype=np.int64)
+    for _ in range(k):
+        open_ = np.flatnonzero(share < available)
+        fewest = open_[share[open_] == share[open_].min()]
+        share[fewest[np.argmin(priority[fewest])]] += 1
+    return share
+
+
+def balanced(chosen: np.ndarray, strata: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``chosen`` (distinct indices into ``strata [n]``) when its strata are as even as the candidates allow,
+    else a draw of the same size that is: per stratum its even share (``k / S``, or all it has where it has
+    fewer; which strata take the remainder drawn at random), in a random order.
+
+    An already balanced draw is kept as it is, so a run whose draw was balanced (every run on the built-in
+    Box Pusher data: its 6 contexts are one per stratum) keeps the split it always had.
+    """
+    labels, available = np.unique(strata, return_counts=True)
+    counts = np.array([(strata[chosen] == label).sum() for label in labels])
+    if np.array_equal(np.sort(counts), np.sort(_even_shares(available, len(chosen), np.arange(len(labels))))):
+        return chosen
+    share = _even_shares(available, len(chosen), rng.permutation(len(labels)))
+    picked = [
+        rng.choice(np.flatnonzero(strata == label), count, replace=False)
+        for label, count in zip(labels, share, strict=True)
+    ]
+    return rng.permutation(np.concatenate(picked))

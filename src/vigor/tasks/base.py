@@ -95,6 +95,11 @@ class Task(ABC):
         self.promp = promp
         self.descriptor = descriptor
 
+    def context_strata(self, contexts: np.ndarray) -> np.ndarray | None:
+        """The stratum of each context ``[n, c]`` (``[n]`` integers) whose training contexts a run keeps
+        balanced (:func:`vigor.demos.split.split_data`), or None (the default: no strata)."""
+        return None
+
     # ------------------------------------------------------------------ required
     @abstractmethod
     def sample_contexts(self, n: int, rng: np.random.Generator) -> np.ndarray:

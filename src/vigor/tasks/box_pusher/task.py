@@ -188,6 +188,14 @@ class BoxPusher(Task):
         sideways = side * rng.uniform(0.0, SIDEWAYS_LIMIT, n)
         return np.stack((forward, sideways, ROTATION_SLOPE * sideways + residual), axis=1)
 
+    def context_strata(self, contexts: np.ndarray) -> np.ndarray:
+        """The (residual third, side) cell of each context, 0-5: the paper balances the training contexts
+        over the correlation of sideways shift and rotation (C.3), as :meth:`sample_contexts` draws them."""
+        contexts = np.asarray(contexts, dtype=np.float64)
+        residual = contexts[:, 2] - ROTATION_SLOPE * contexts[:, 1]
+        third = np.floor((residual + RESIDUAL_LIMIT) / (2 * RESIDUAL_LIMIT / NUM_STRATA))
+        return np.clip(third, 0, NUM_STRATA - 1).astype(np.int64) + NUM_STRATA * (contexts[:, 1] < 0)
+
     # ------------------------------------------------------------------ descriptors
     def descriptors(self, trajectories: ArrayLike, contexts: ArrayLike) -> torch.Tensor:
         paths = as_tensor(trajectories)
