@@ -4,6 +4,7 @@ through the CLI (run directory contract, determinism, resume, missing weights)."
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -15,7 +16,6 @@ import torch
 from typer.testing import CliRunner
 
 from vigor.cli import app
-from vigor.demos.split import ExperimentData
 from vigor.errors import UserError
 from vigor.methods import METHODS, driver
 from vigor.methods.bc_trajectory import (
@@ -317,9 +317,7 @@ def test_same_seed_same_run_and_resume_continues_bit_identically(tmp_path):
 def test_missing_weights_is_a_user_error(tmp_path):
     config = resolve_config("planar-reacher", "bc-t", overrides=SMALL[1::2])
     task, data = prepare(config)
-    without = ExperimentData(
-        data.train_contexts, data.test_contexts, data.train_ids, data.test_ids, data.expert_trajectories, None
-    )
+    without = dataclasses.replace(data, expert_weights=None)
     with pytest.raises(UserError, match="has no ProMP weights") as error:
         driver.train(TrajectoryBC(config, task, without), RunDirectory(tmp_path / "run"))
     assert "\n" not in str(error.value)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -15,6 +16,12 @@ import pytest
 from vigor import interrupts
 from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import save_dataset
+from vigor.errors import UserError
+from vigor.methods import method_class
+from vigor.methods.driver import check_checkpoint
+from vigor.runner import prepare
+from vigor.runs import RunDirectory
+from vigor.settings import read_run_config
 from vigor.tasks import get_task
 
 
@@ -452,6 +459,18 @@ def test_a_bad_progress_interval_is_one_line_of_the_run_not_of_help(tmp_path):
         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120,
     )  # fmt: skip
     assert_one_line_error(train, "VIGOR_PROGRESS_INTERVAL_S='abc'")
+    assert list(tmp_path.iterdir()) == []  # the run directory made for it went again
+
+
+@pytest.mark.parametrize("made", [False, True], ids=["new", "existing-empty"])
+def test_a_refused_run_leaves_no_directory_it_made(tmp_path, made):
+    """A run refused after its directory was made (the split asks for more contexts than the data has)
+    removes the directory again, and keeps one the user made."""
+    if made:
+        (tmp_path / "r").mkdir()
+    args = ["--set", "data.num_train_contexts=1000", "--out", "r"]
+    assert_one_line_error(vigor("train", "planar-reacher", *args, cwd=tmp_path), "asks for more")
+    assert [p.name for p in tmp_path.iterdir()] == (["r"] if made else [])
 
 
 def test_a_relative_demos_file_is_recorded_absolute(tmp_path, small_dataset):
@@ -476,6 +495,31 @@ def test_a_dataset_regenerated_under_the_runs_file_name_is_refused(tmp_path, sma
     other = builtin_dataset(
         get_task("planar-reacher"), num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=7
     )
+    recorded = (tmp_path / "run" / "config.yaml").read_text()
     save_dataset(other, tmp_path / "mine.npz")
     for command in (["train", "--resume", "run", "--iterations", "2"], ["evaluate", "run"]):
         assert_one_line_error(vigor(*command, cwd=tmp_path), "was made from other demonstrations")
+    assert (tmp_path / "run" / "config.yaml").read_text() == recorded  # the refused resume changed nothing
+
+
+def test_a_checkpoint_from_before_the_data_digest_resumes_unless_its_split_is_redrawn(
+    tmp_path, small_dataset
+):
+    """A checkpoint written before checkpoints recorded ``data.digest`` resumes on its settings alone,
+    except where the split is now a balanced redraw of the seed's plain draw (``ExperimentData.rebalanced``,
+    the Box Pusher's strata), which its run did not have."""
+    save_dataset(small_dataset, tmp_path / "mine.npz")
+    args = ["--demos", "mine.npz", "--iterations", "1", "--set", "evaluation.samples_per_component=4"]
+    assert vigor("train", "planar-reacher", *args, "--out", "run", cwd=tmp_path).returncode == 0
+    run = RunDirectory(tmp_path / "run")
+    state = run.load_checkpoint()
+    del state["made_from"]["data.digest"]
+    run.save_checkpoint(state)
+    config = read_run_config(run)
+    task, data = prepare(config)
+    check_checkpoint(run, method_class(config.method)(config, task, data), run.load_checkpoint())
+    redrawn = method_class(config.method)(config, task, dataclasses.replace(data, rebalanced=True))
+    with pytest.raises(UserError, match="predates the balanced train contexts") as error:
+        check_checkpoint(run, redrawn, run.load_checkpoint())
+    assert "\n" not in str(error.value)
+    assert vigor("train", "--resume", "run", "--iterations", "2", cwd=tmp_path).returncode == 0

@@ -577,3 +577,33 @@ def test_box_pusher_train_contexts_are_balanced_over_its_strata() -> None:
         rng = np.random.default_rng(seed)
         [rng.permutation(3) for _ in range(6)]
         np.testing.assert_array_equal(builtin.train_ids, rng.choice(6, 6, replace=False))
+
+
+def test_the_split_digest_covers_a_files_values_and_not_the_last_bits_of_generated_ones() -> None:
+    """The digest a checkpoint records covers what its policies were trained on: the split and a file's own
+    values (ProMP weights included: bc-t and D-REX fit them even when the discriminators see raw
+    trajectories), but not the floats of data generated in this process, whose last bits may differ
+    between CPUs."""
+    task = PlanarReacher()
+    generated = builtin_dataset(task, num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=7)
+    assert generated.generated
+    config = resolve_config("planar-reacher", "vigor", data={"demos": "mine.npz"})
+
+    def digest(dataset, seed: int = 0) -> str:
+        return split_data(replace(config, seed=seed), task, dataset, "mine.npz").digest
+
+    def nudged(array: np.ndarray) -> np.ndarray:
+        return np.nextafter(array, np.inf)
+
+    reference = digest(generated)
+    assert digest(replace(generated, trajectories=nudged(generated.trajectories))) == reference
+    assert digest(generated, seed=1) != reference
+    read = replace(generated, generated=False)  # as loaded from a file
+    changes = {
+        "trajectories": nudged(read.trajectories),
+        "weights": nudged(read.weights),
+        "contexts": nudged(read.contexts),
+        "start_position": np.zeros(task.promp.num_dof),
+    }
+    digests = {digest(read)} | {digest(replace(read, **{key: value})) for key, value in changes.items()}
+    assert len(digests) == 1 + len(changes) and reference not in digests

@@ -128,7 +128,7 @@ def train(
                 f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
                 "only --iterations, --max-memory and --threads can be given)"
             )
-        run = RunDirectory(resume)
+        run, created = RunDirectory(resume), False
         resolved = read_run_config(run)
         for name, given, recorded in (("task", task, resolved.task), ("method", method, resolved.method)):
             if given is not None and given != recorded:
@@ -158,15 +158,8 @@ def train(
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
-        if run.path.exists() and not run.path.is_dir():
-            raise UserError(f"--out {out}: is a file, not a run directory")
-        if (run.path / "metrics.csv").exists() or (run.path / "checkpoints").exists():
-            raise UserError(f"{out}: already holds a run; continue it with --resume or choose another --out")
-        try:
-            run.path.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            raise UserError(f"--out {out}: cannot create the run directory ({error.strerror})") from None
-    _train_with_progress(resolved, run, resume is not None, max_memory)
+        created = run.create()
+    _train_with_progress(resolved, run, resume is not None, max_memory, created)
 
 
 def _check_length(method: str, iterations: int | None) -> None:
@@ -187,19 +180,27 @@ def _check_arguments(**values: str | Path | None) -> None:
             raise UserError("--out: empty or the working directory itself; name a run directory")
 
 
-def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_memory: float | None) -> None:
+def _train_with_progress(
+    resolved: Config, run: RunDirectory, resume: bool, max_memory: float | None, created: bool
+) -> None:
     """Train with a progress bar on stderr (plain lines when stderr is no terminal), then print the
-    summary table."""
+    summary table. A refused run leaves no directory behind that this command ``created`` for it."""
     from vigor.methods import METHODS
     from vigor.runner import train as train_run
 
     unit = METHODS[resolved.method].progress_unit
     name = f"{resolved.method} {resolved.task}"
-    progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
+    progress = None
     try:
+        progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
         summary = train_run(resolved, run, resume=resume, progress=progress, max_memory_gib=max_memory)
+    except UserError:
+        if created:
+            run.remove_if_unused()
+        raise
     finally:
-        progress.stop()
+        if progress is not None:
+            progress.stop()
     _print_summary(summary)
     console.print(f"run directory: {run.path}")
 

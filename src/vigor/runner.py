@@ -60,12 +60,7 @@ def train(
     method = method_class(config.method)(config, task, data)
     limit = memory_limit_bytes(max_memory_gib)
     check_memory(method, limit)
-    with run.lock():
-        # a resume may lengthen the run (--iterations): config.yaml says so from then on, so that a later
-        # plain --resume (the hint a stopped run prints) continues to the new length, not the old one
-        if not resume or config.to_dict() != read_run_config(run).to_dict():
-            run.write_config(config)
-        return run_method(method, run, resume=resume, progress=progress, memory_limit=limit)
+    return run_method(method, run, resume=resume, progress=progress, memory_limit=limit)
 
 
 #: The memory limit of every run when ``--max-memory`` is not given (GiB; for sweeps and Slurm jobs, which

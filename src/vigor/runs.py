@@ -168,6 +168,40 @@ class RunDirectory:
     def resume_hint(self) -> str:
         return f"resume with: vigor train --resume {self.path}"
 
+    def create(self, option: str = "--out") -> bool:
+        """Make the directory of a new run; returns whether this made it (False: it was there, holding no
+        run). A file in its place, an earlier run's files, or a place it cannot be made is one line
+        (``option`` names where the path came from)."""
+        if self.path.exists() and not self.path.is_dir():
+            raise UserError(f"{option} {self.path}: is a file, not a run directory")
+        if (self.path / "metrics.csv").exists() or self.checkpoints.exists():
+            raise UserError(
+                f"{self.path}: already holds a run; continue it with --resume or choose another {option}"
+            )
+        existed = self.path.exists()
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise UserError(
+                f"{option} {self.path}: cannot create the run directory ({error.strerror})"
+            ) from None
+        return not existed
+
+    def remove_if_unused(self) -> None:
+        """Remove the directory when no iteration ran in it (it holds at most its lock and ``config.yaml``):
+        what a refused run leaves of a directory :meth:`create` made for it. Under the run's lock, so a
+        process that started in the same directory meanwhile keeps it."""
+        try:
+            with self.lock():
+                files = list(self.path.iterdir())
+                if not all(file.name in (LOCK, "config.yaml") and file.is_file() for file in files):
+                    return
+                for file in files:
+                    file.unlink()
+            self.path.rmdir()
+        except (OSError, UserError):  # another process's (RunBusy), or not ours to remove: leave it
+            pass
+
     # ------------------------------------------------------------------ lock
     @contextmanager
     def lock(self, patience_s: float = 0.0) -> Iterator[None]:
@@ -206,6 +240,11 @@ class RunDirectory:
         self.path.mkdir(parents=True, exist_ok=True)
         values = {"vigor_version": __version__, **config.to_dict()}
         self._write_atomically(self.path / "config.yaml", yaml.safe_dump(values, sort_keys=False).encode())
+
+    def holds_config(self, config: Config) -> bool:
+        """Whether ``config.yaml`` holds ``config``'s values (whichever vigor version wrote them)."""
+        values = {key: value for key, value in self.read_config_values().items() if key != "vigor_version"}
+        return values == yaml.safe_load(yaml.safe_dump(config.to_dict(), sort_keys=False))
 
     def read_config_values(self) -> dict[str, Any]:
         """The values of ``config.yaml`` (``vigor.runner.read_run_config`` builds the config)."""

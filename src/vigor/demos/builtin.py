@@ -95,6 +95,7 @@ def builtin_dataset(
             weights=demos.weights,
             descriptors=descriptors.numpy().reshape(*demos.trajectories.shape[:3], -1),
             source=f"vigor synthetic expert for {task.name} (seed {seed})",
+            generated=True,
         )
     return _cache[key]
 

@@ -64,6 +64,8 @@ class DemoDataset:
         format_version: file layout version (:data:`FORMAT_VERSION`).
         start_position: ``[dof]`` the start of the ProMP rollouts the demonstrations were made with, or
             ``None`` for the task's default (runs on the dataset roll out from it).
+        generated: made in this process by a synthetic expert (:func:`vigor.demos.builtin_dataset`), not
+            read from a file (not stored: a saved dataset loads as read).
     """
 
     task: str
@@ -75,6 +77,7 @@ class DemoDataset:
     source: str
     format_version: int = FORMAT_VERSION
     start_position: np.ndarray | None = None
+    generated: bool = False
 
     @property
     def demo_contexts(self) -> np.ndarray:

@@ -180,7 +180,7 @@ def provenance(config: Config, data: ExperimentData) -> dict[str, Any]:
     """What a checkpoint records about the run that made it: task, method and every setting that shapes
     its state (``config.yaml``'s values except :data:`RESUMABLE_CHANGES`), flattened to ``key: value``,
     and the digest of its split and demonstrations (``data.digest``: the file may move, not change)."""
-    flat: dict[str, Any] = {"data.digest": data.digest()}
+    flat: dict[str, Any] = {"data.digest": data.digest}
 
     def walk(values: dict[str, Any], prefix: str) -> None:
         for key, value in values.items():
@@ -202,6 +202,12 @@ def check_checkpoint(run: RunDirectory, method: Method, checkpoint: dict[str, An
     ours = provenance(method.config, method.data)
     if "data.digest" not in recorded:  # made before checkpoints recorded it: the settings still must agree
         ours.pop("data.digest")
+        if method.data.rebalanced:  # and before the train contexts were balanced, so from the plain draw
+            raise run.damaged(
+                "checkpoints/state.pt",
+                "predates the balanced train contexts (another vigor version): its split is not the one "
+                f"{method.config.data.demos} gives now",
+            )
     elif recorded["data.digest"] != ours["data.digest"]:
         raise run.damaged(
             "checkpoints/state.pt",
@@ -240,6 +246,22 @@ def train(
         return _train(method, run, resume, progress, memory_limit, plots)
 
 
+def _start(method: Method, run: RunDirectory, resume: bool) -> dict[str, Any] | None:
+    """Set ``method`` up and return the checkpoint it resumes from (None for a fresh start), checked
+    against the run, with ``config.yaml`` written: before the setup for a new run, after the check for a
+    resume that lengthens it (``--iterations``), so that a later plain ``--resume`` (the hint a stopped run
+    prints) continues to the new length, and a refused resume changes nothing."""
+    if not resume:
+        run.write_config(method.config)
+    method.setup()
+    checkpoint = run.load_checkpoint() if resume else None
+    if checkpoint is not None:
+        check_checkpoint(run, method, checkpoint)
+    if resume and not run.holds_config(method.config):
+        run.write_config(method.config)
+    return checkpoint
+
+
 def _train(
     method: Method,
     run: RunDirectory,
@@ -249,10 +271,7 @@ def _train(
     plots: bool,
 ) -> dict[str, Any]:
     config = method.config
-    method.setup()
-    checkpoint = run.load_checkpoint() if resume else None
-    if checkpoint is not None:
-        check_checkpoint(run, method, checkpoint)
+    checkpoint = _start(method, run, resume)
     elapsed_s = checkpoint.get("elapsed_s", 0.0) if checkpoint is not None else 0.0
     if not isinstance(elapsed_s, (int, float)) or not 0 <= elapsed_s < float("inf"):
         raise run.damaged("checkpoints/state.pt", f"damaged state (elapsed_s={elapsed_s!r})")
