@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from vigor.demos.dataset import load_dataset, save_dataset
-from vigor.files import FILE_MODE
+from vigor.files import file_mode
 from vigor.tasks import get_task
 
 
@@ -42,7 +42,7 @@ def test_generate_then_show(tmp_path):
     assert "expert distinct_solutions" in shown.stdout
     assert (tmp_path / "demos.png").stat().st_size > 1000
     # readable by whoever may read a file this process creates (a temporary file's 0600 is not kept)
-    assert (tmp_path / "synthetic.npz").stat().st_mode & 0o777 == FILE_MODE
+    assert (tmp_path / "synthetic.npz").stat().st_mode & 0o777 == file_mode()
 
     # descriptors of another variant: `train` takes such a file (and drops them), so `show` shows it
     linkwise = get_task("planar-reacher", "linkwise")

@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 from vigor.cli import app
 from vigor.demos.dataset import load_dataset
 from vigor.errors import UserError
-from vigor.files import FILE_MODE
+from vigor.files import file_mode, write_atomically
 from vigor.runner import resolve_config, train
 from vigor.runs import RunDirectory, framed_checkpoint
 
@@ -350,7 +350,23 @@ def test_summary_is_written_atomically(finished_run):
     assert json.loads((finished_run / "summary.json").read_text())["iterations"] == 2
     assert not list(finished_run.glob(".*.tmp"))
     for name in ("summary.json", "config.yaml", "metrics.csv", "checkpoints/state.pt"):
-        assert (finished_run / name).stat().st_mode & 0o777 == FILE_MODE, name  # not a temporary's 0600
+        assert (finished_run / name).stat().st_mode & 0o777 == file_mode(), name  # not a temporary's 0600
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_an_atomic_write_gets_the_mode_of_the_umask_and_leaves_no_temporary_file(tmp_path, umask):
+    previous = os.umask(umask)
+    try:
+        assert file_mode() == 0o666 & ~umask
+        write_atomically(tmp_path / "new", b"one")
+        write_atomically(tmp_path / "new", b"two")
+        with pytest.raises(OSError):
+            write_atomically(tmp_path / "missing-folder" / "file", b"three")
+    finally:
+        os.umask(previous)
+    assert (tmp_path / "new").read_bytes() == b"two"
+    assert (tmp_path / "new").stat().st_mode & 0o777 == 0o666 & ~umask
+    assert [p.name for p in tmp_path.iterdir()] == ["new"]
 
 
 # ------------------------------------------------------------------------------------------ settings
