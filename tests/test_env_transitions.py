@@ -5,6 +5,9 @@ the Box Pusher's final box pose is the task's own simulation of the planned path
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -14,9 +17,16 @@ from imitation.data import types
 from vigor.config import Config, DataConfig
 from vigor.demos import load_demos
 from vigor.demos.split import split_data
-from vigor.envs import EnvBatch, VigorEnv, demonstration_transitions, replay_transitions
+from vigor.envs import (
+    EnvBatch,
+    VigorEnv,
+    demonstration_transitions,
+    experiment_transitions,
+    replay_transitions,
+)
 from vigor.errors import UserError
 from vigor.methods.state_action import imitation_logger
+from vigor.runner import prepare, resolve_config
 from vigor.tasks import get_task
 
 
@@ -72,6 +82,20 @@ def test_a_demonstration_faster_than_the_action_bound_is_refused_not_clipped():
 
     replay = replay_transitions(FastPlanarReacher(), fast, contexts, dtype=np.float64)
     np.testing.assert_allclose(replay.trajectories, fast, rtol=0, atol=1e-9)  # executed as labelled
+
+
+def test_a_runs_demonstration_beyond_the_action_bound_is_named_by_file_context_and_index():
+    """In a run the flat replay index means nothing to the user: the error names the dataset, the
+    context and which of its demonstrations it is."""
+    config = resolve_config("planar-reacher", "bc-s")
+    _, data = prepare(config)
+    fast = data.expert_trajectories.copy()
+    fast[1, 2, 10:, 2] += 1.5
+    data = dataclasses.replace(data, expert_trajectories=fast, source="mine.npz")
+    expected = f"mine.npz: demonstration {data.demo_ids[1, 2]} of context {data.train_ids[1]} moves 1.5"
+    with pytest.raises(UserError, match=re.escape(expected)) as error:
+        experiment_transitions("planar-reacher", data)
+    assert "\n" not in str(error.value)
 
 
 def test_replaying_a_single_env_gives_the_transitions():

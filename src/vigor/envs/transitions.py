@@ -147,18 +147,27 @@ def replay_transitions(
     )
 
 
+class BeyondActionBound(UserError):
+    """A demonstration step beyond the environment's action bound (:func:`replay_transitions`)."""
+
+    def __init__(self, demo: int, step: int, largest: float, bound: float, task: str, name: str = "") -> None:
+        self.demo, self.step, self.largest, self.bound, self.task = demo, step, largest, bound, task
+        super().__init__(
+            f"{name or f'demonstration {demo}'} moves {largest:.4g} action units at step {step}, beyond the "
+            f"{task} environment's action bound {bound:g} (the task's action_bound): its replay would "
+            "execute clipped actions under unclipped labels"
+        )
+
+
 def _within_bound(planned: np.ndarray, batch: EnvBatch) -> np.ndarray:
     """The actions ``[M, T, A]`` of the demonstrations, refused when a step exceeds the action space's bound:
     the replay would execute the clipped action (as the environment clips every action) under the
     unclipped label, so the observations would come from another path than the labels'."""
-    bound, task = batch.action_bound, batch.episodes.task.name
     largest = np.abs(planned).max(initial=0.0)
-    if largest > bound:
+    if largest > batch.action_bound:
         demo, step, _ = np.unravel_index(np.abs(planned).argmax(), planned.shape)
-        raise UserError(
-            f"demonstration {demo} moves {largest:.4g} action units at step {step}, beyond the {task} "
-            f"environment's action bound {bound:g} (the task's action_bound): its replay would execute "
-            "clipped actions under unclipped labels"
+        raise BeyondActionBound(
+            int(demo), int(step), float(largest), batch.action_bound, batch.episodes.task.name
         )
     return planned
 
@@ -166,13 +175,24 @@ def _within_bound(planned: np.ndarray, batch: EnvBatch) -> np.ndarray:
 def experiment_transitions(task: str | Task, data: ExperimentData, **options: Any) -> ExpertTransitions:
     """The transitions of a run's expert demonstrations (``data.expert_trajectories [Ct, n, T, dof]`` in
     ``data.train_contexts``, context-major), replayed with the environment settings and noise injection
-    ``options`` (:func:`replay_transitions`)."""
+    ``options`` (:func:`replay_transitions`). A step beyond the action bound is one line naming the
+    dataset, the context and the demonstration."""
     num_contexts, num_demos = data.expert_trajectories.shape[:2]
     trajectories = data.expert_trajectories.reshape(
         num_contexts * num_demos, *data.expert_trajectories.shape[2:]
     )
     contexts = np.repeat(data.train_contexts, num_demos, axis=0)
-    return replay_transitions(task, trajectories, contexts, **options)
+    try:
+        return replay_transitions(task, trajectories, contexts, **options)
+    except BeyondActionBound as error:
+        context, index = divmod(error.demo, num_demos)
+        name = (
+            f"{data.source}: demonstration {data.demo_ids[context, index]} of context "
+            f"{data.train_ids[context]}"
+        )
+        raise BeyondActionBound(
+            error.demo, error.step, error.largest, error.bound, error.task, name
+        ) from None
 
 
 def demonstration_transitions(
