@@ -495,3 +495,10 @@ def test_a_slurm_job_takes_its_threads_from_its_cpus_and_records_a_run_it_cannot
         slurm.SweepJob(spec.file, spec.out, gone)()
     assert "has no run" in json.loads(records.failure_file(spec.out, gone).read_text())["error"]
     assert any(line.startswith("export OMP_NUM_THREADS=") for line in slurm.JOB_SETUP)
+
+    def unwritable(*args) -> None:
+        raise UserError("the failure record cannot be written")
+
+    monkeypatch.setattr(slurm, "record_failure", unwritable)
+    with pytest.raises(UserError, match="has no run"):  # the job's own error, not the record's
+        slurm.SweepJob(spec.file, spec.out, gone)()

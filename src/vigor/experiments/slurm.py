@@ -15,6 +15,7 @@ submitit writes its own job files and logs to ``OUT/.sweep/slurm/``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 from pathlib import Path
@@ -63,7 +64,8 @@ class SweepJob:
                     f"{spec.file}: has no run {self.run_id} (was the spec changed after submission?)"
                 )
         except UserError as error:  # recorded, so that `vigor sweep status` shows it (not a pending run)
-            record_failure(self.out, self.run_id, str(error))
+            with contextlib.suppress(UserError):  # a root it cannot write to: the job's log still says why
+                record_failure(self.out, self.run_id, str(error))
             raise
         try:
             return attempt_in_process(spec.out, run)
