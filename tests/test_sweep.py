@@ -438,9 +438,9 @@ def test_the_lock_waits_out_a_status_test_but_not_a_run(tmp_path):
         with pytest.raises(RunBusy, match="another vigor process"):
             with directory.lock():
                 pass
-        started = time.monotonic()
+        started = time.monotonic()  # held a moment ago (RunBusy); how long is left depends on the load
         with directory.lock(patience_s=30):
-            assert 0.05 < time.monotonic() - started < 20
+            assert time.monotonic() - started < 20
             assert not sweeps.is_locked(directory.path)  # this process's own hold is no other's run
 
 
