@@ -468,9 +468,12 @@ def test_a_refused_run_leaves_no_directory_it_made(tmp_path, made):
     removes the directory again, and keeps one the user made."""
     if made:
         (tmp_path / "r").mkdir()
-    args = ["--set", "data.num_train_contexts=1000", "--out", "r"]
-    assert_one_line_error(vigor("train", "planar-reacher", *args, cwd=tmp_path), "asks for more")
+    args = ["--set", "data.num_train_contexts=1000", "--out"]
+    assert_one_line_error(vigor("train", "planar-reacher", *args, "r", cwd=tmp_path), "asks for more")
     assert [p.name for p in tmp_path.iterdir()] == (["r"] if made else [])
+    assert_one_line_error(vigor("train", "planar-reacher", *args, "r/new/run", cwd=tmp_path), "asks for more")
+    assert [p.name for p in tmp_path.iterdir()] == (["r"] if made else [])  # nor the folders above it
+    assert not made or list((tmp_path / "r").iterdir()) == []
 
 
 def test_a_relative_demos_file_is_recorded_absolute(tmp_path, small_dataset):

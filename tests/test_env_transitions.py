@@ -6,6 +6,7 @@ the Box Pusher's final box pose is the task's own simulation of the planned path
 from __future__ import annotations
 
 import dataclasses
+import pickle
 import re
 
 import numpy as np
@@ -96,6 +97,7 @@ def test_a_runs_demonstration_beyond_the_action_bound_is_named_by_file_context_a
     with pytest.raises(UserError, match=re.escape(expected)) as error:
         experiment_transitions("planar-reacher", data)
     assert "\n" not in str(error.value)
+    assert str(pickle.loads(pickle.dumps(error.value))) == str(error.value)  # as a process pool sends it
 
 
 def test_replaying_a_single_env_gives_the_transitions():

@@ -152,6 +152,7 @@ class RunDirectory:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self._made: Path | None = None  # the highest folder :meth:`create` made
 
     @property
     def checkpoints(self) -> Path:
@@ -179,6 +180,8 @@ class RunDirectory:
                 f"{self.path}: already holds a run; continue it with --resume or choose another {option}"
             )
         existed = self.path.exists()
+        missing = [folder for folder in (*reversed(self.path.parents), self.path) if not folder.exists()]
+        self._made = missing[0] if missing else None  # the highest folder this makes
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as error:
@@ -199,6 +202,10 @@ class RunDirectory:
                 for file in files:
                     file.unlink()
             self.path.rmdir()
+            folder = self.path  # and the folders create() made above it, up to the highest (`_made`)
+            while self._made is not None and folder != self._made:
+                folder = folder.parent
+                folder.rmdir()
         except (OSError, UserError):  # another process's (RunBusy), or not ours to remove: leave it
             pass
 

@@ -152,11 +152,15 @@ class BeyondActionBound(UserError):
 
     def __init__(self, demo: int, step: int, largest: float, bound: float, task: str, name: str = "") -> None:
         self.demo, self.step, self.largest, self.bound, self.task = demo, step, largest, bound, task
+        self.name = name
         super().__init__(
             f"{name or f'demonstration {demo}'} moves {largest:.4g} action units at step {step}, beyond the "
             f"{task} environment's action bound {bound:g} (the task's action_bound): its replay would "
             "execute clipped actions under unclipped labels"
         )
+
+    def __reduce__(self) -> tuple:  # pickled (a process pool's result) with its own arguments
+        return type(self), (self.demo, self.step, self.largest, self.bound, self.task, self.name)
 
 
 def _within_bound(planned: np.ndarray, batch: EnvBatch) -> np.ndarray:
