@@ -67,16 +67,22 @@ def test_tasks_run_in_order_one_operator_thread_each_with_the_callers_grad_mode(
 
 
 # -------------------------------------------------------------------------------------------- reward
+#: how close each precision's reward comes to the plain float32 forward pass (bfloat16 keeps 8 bits)
+PLAIN_PASS_TOLERANCE = {"float32": {"rtol": 1e-5, "atol": 1e-4}, "bfloat16": {"rtol": 0.02, "atol": 0.05}}
+
+
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
 @pytest.mark.parametrize(
     "changes",
     [{}, {"architecture": "mlp", "batch_norm": True}, {"layers": 3, "channels": 64, "kernel_size": 7}],
     ids=["planar-cnn", "mlp-batch-norm", "panda-cnn"],
 )
-def test_the_reward_pass_is_the_same_on_any_thread_count(use_threads, changes):
+def test_the_reward_pass_is_the_same_on_any_thread_count(use_threads, changes, precision):
     """The chunks run concurrently, each on one thread: the reward of a trained ensemble is bit for bit the
-    one-thread reward (a chunk size that does not divide the samples leaves a short last chunk)."""
+    one-thread reward (a chunk size that does not divide the samples leaves a short last chunk), in either
+    precision (``auto`` is bfloat16 on CPUs with bfloat16 units, float32 elsewhere)."""
     expert, learner, series = _data()
-    ensemble = _ensemble(max_epochs=3, **changes)
+    ensemble = _ensemble(max_epochs=3, reward_precision=precision, **changes)
     ensemble.fit(expert, learner)
     rewards = []
     for threads in (1, 2, 3):
@@ -85,7 +91,7 @@ def test_the_reward_pass_is_the_same_on_any_thread_count(use_threads, changes):
     assert rewards[0].shape == (700,) and rewards[0].dtype == torch.float64
     assert all(torch.equal(reward, rewards[0]) for reward in rewards[1:])
     stepwise = ensemble.stepwise_logits(series).sum(-1).mean(0)  # the plain forward pass, one thread
-    torch.testing.assert_close(rewards[0], stepwise, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(rewards[0], stepwise, **PLAIN_PASS_TOLERANCE[precision])
 
 
 def test_vigors_memory_estimate_counts_one_reward_chunk_per_thread(use_threads):
