@@ -128,7 +128,7 @@ def train(
                 f"--resume {resume}: {given[0]} cannot change a run on resume (it continues as configured; "
                 "only --iterations, --max-memory and --threads can be given)"
             )
-        run, created = RunDirectory(resume), False
+        run = RunDirectory(resume)
         resolved = read_run_config(run)
         for name, given, recorded in (("task", task, resolved.task), ("method", method, resolved.method)):
             if given is not None and given != recorded:
@@ -158,8 +158,8 @@ def train(
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)
-        created = run.create()
-    _train_with_progress(resolved, run, resume is not None, max_memory, created)
+        run.create()
+    _train_with_progress(resolved, run, resume is not None, max_memory)
 
 
 def _check_length(method: str, iterations: int | None) -> None:
@@ -180,11 +180,9 @@ def _check_arguments(**values: str | Path | None) -> None:
             raise UserError("--out: empty or the working directory itself; name a run directory")
 
 
-def _train_with_progress(
-    resolved: Config, run: RunDirectory, resume: bool, max_memory: float | None, created: bool
-) -> None:
+def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_memory: float | None) -> None:
     """Train with a progress bar on stderr (plain lines when stderr is no terminal), then print the
-    summary table. A refused run leaves no directory behind that this command ``created`` for it."""
+    summary table. A refused run leaves no directory behind that this command made for it."""
     from vigor.methods import METHODS
     from vigor.runner import train as train_run
 
@@ -195,8 +193,7 @@ def _train_with_progress(
         progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
         summary = train_run(resolved, run, resume=resume, progress=progress, max_memory_gib=max_memory)
     except UserError:
-        if created:
-            run.remove_if_unused()
+        run.remove_if_unused()
         raise
     finally:
         if progress is not None:

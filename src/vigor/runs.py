@@ -169,17 +169,16 @@ class RunDirectory:
     def resume_hint(self) -> str:
         return f"resume with: vigor train --resume {self.path}"
 
-    def create(self, option: str = "--out") -> bool:
-        """Make the directory of a new run; returns whether this made it (False: it was there, holding no
-        run). A file in its place, an earlier run's files, or a place it cannot be made is one line
-        (``option`` names where the path came from)."""
+    def create(self, option: str = "--out") -> None:
+        """Make the directory of a new run (it may be there already, holding no run), remembering the
+        highest folder it made for :meth:`remove_if_unused`. A file in its place, an earlier run's files,
+        or a place it cannot be made is one line (``option`` names where the path came from)."""
         if self.path.exists() and not self.path.is_dir():
             raise UserError(f"{option} {self.path}: is a file, not a run directory")
         if (self.path / "metrics.csv").exists() or self.checkpoints.exists():
             raise UserError(
                 f"{self.path}: already holds a run; continue it with --resume or choose another {option}"
             )
-        existed = self.path.exists()
         missing = [folder for folder in (*reversed(self.path.parents), self.path) if not folder.exists()]
         self._made = missing[0] if missing else None  # the highest folder this makes
         try:
@@ -188,12 +187,14 @@ class RunDirectory:
             raise UserError(
                 f"{option} {self.path}: cannot create the run directory ({error.strerror})"
             ) from None
-        return not existed
 
     def remove_if_unused(self) -> None:
-        """Remove the directory when no iteration ran in it (it holds at most its lock and ``config.yaml``):
-        what a refused run leaves of a directory :meth:`create` made for it. Under the run's lock, so a
-        process that started in the same directory meanwhile keeps it."""
+        """Remove the directory :meth:`create` made, and the folders it made above it, when no iteration ran
+        in it (it holds at most its lock and ``config.yaml``): what a refused run leaves. Nothing when
+        ``create`` made no folder (the user's own, or a resumed run's). Under the run's lock, so a process
+        that started in the same directory meanwhile keeps it."""
+        if self._made is None:
+            return
         try:
             with self.lock():
                 files = list(self.path.iterdir())
@@ -202,8 +203,8 @@ class RunDirectory:
                 for file in files:
                     file.unlink()
             self.path.rmdir()
-            folder = self.path  # and the folders create() made above it, up to the highest (`_made`)
-            while self._made is not None and folder != self._made:
+            folder = self.path
+            while folder != self._made:
                 folder = folder.parent
                 folder.rmdir()
         except (OSError, UserError):  # another process's (RunBusy), or not ours to remove: leave it
