@@ -326,6 +326,18 @@ def _npy_header(shape: tuple[int, ...], dtype: str = "<f8") -> bytes:
     return buffer.getvalue()
 
 
+def test_an_archive_of_a_zip_version_zipfile_cannot_read_is_one_line(tmp_path):
+    """A fuzz find: a central directory claiming zip version 10.9 made zipfile raise NotImplementedError."""
+    path = _npz_with(tmp_path / "v.npz", {"contexts.npy": _npy_header((1,)) + b"\0" * 8})
+    data = bytearray(path.read_bytes())
+    entry = data.index(b"PK\x01\x02")  # the central directory entry; its extract version at +6
+    data[entry + 6 : entry + 8] = (109).to_bytes(2, "little")
+    path.write_bytes(bytes(data))
+    with pytest.raises(UserError, match="not a valid .npz file") as error:
+        load_dataset(path)
+    assert "\n" not in str(error.value)
+
+
 @pytest.mark.parametrize(
     ("members", "message"),
     [

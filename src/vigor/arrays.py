@@ -151,7 +151,7 @@ def read_single_array(path: Path, where: str, pattern: Pattern | None = None) ->
 def _open_archive(path: Path, where: str) -> zipfile.ZipFile:
     try:
         return zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+    except _READ_ERRORS:  # NotImplementedError: a zip version or feature zipfile does not read
         if path.is_file() and _starts_with(path, _NPY_MAGIC):
             raise UserError(f"{where}: not a valid .npz file (it holds a single .npy array)") from None
         raise UserError(f"{where}: not a valid .npz file (truncated or wrong format)") from None
