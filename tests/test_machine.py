@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 import torch
 
 from vigor.errors import UserError
+from vigor.experiments.slurm import JOB_SETUP
 from vigor.machine import (
+    SPIN_COUNT,
+    SPIN_COUNT_VARIABLE,
     THREADS_VARIABLE,
     WAIT_POLICY_VARIABLE,
     available_cores,
     thread_count,
-    wait_passively,
+    wait_briefly,
+    wait_settings,
 )
 from vigor.runtime import configure_threads
 
@@ -54,10 +60,60 @@ def test_configure_threads_sets_torch():
         torch.set_num_threads(before)
 
 
-def test_openmp_waits_passively_unless_the_user_chose(monkeypatch):
+BRIEF_SPIN = {WAIT_POLICY_VARIABLE: "PASSIVE", SPIN_COUNT_VARIABLE: str(SPIN_COUNT)}
+
+
+def test_openmp_spins_briefly_then_sleeps_unless_the_user_chose(monkeypatch):
+    assert wait_settings({}) == BRIEF_SPIN
+    assert wait_settings({WAIT_POLICY_VARIABLE: "ACTIVE"}) == {}
+    assert wait_settings({SPIN_COUNT_VARIABLE: "0"}) == {}
     monkeypatch.delenv(WAIT_POLICY_VARIABLE, raising=False)
-    wait_passively()
-    assert os.environ[WAIT_POLICY_VARIABLE] == "PASSIVE"
+    monkeypatch.delenv(SPIN_COUNT_VARIABLE, raising=False)
+    wait_briefly()
+    assert {name: os.environ[name] for name in BRIEF_SPIN} == BRIEF_SPIN
     monkeypatch.setenv(WAIT_POLICY_VARIABLE, "ACTIVE")
-    wait_passively()
-    assert os.environ[WAIT_POLICY_VARIABLE] == "ACTIVE"
+    monkeypatch.delenv(SPIN_COUNT_VARIABLE)
+    wait_briefly()
+    assert os.environ[WAIT_POLICY_VARIABLE] == "ACTIVE" and SPIN_COUNT_VARIABLE not in os.environ
+
+
+def _openmp_settings(environ: dict[str, str]) -> dict[str, str]:
+    """What torch's OpenMP runtime reports it uses, started after :func:`wait_briefly` in ``environ``."""
+    code = "import vigor.machine; vigor.machine.wait_briefly(); import torch; torch.ones(4).sum()"
+    environ = {**environ, "OMP_DISPLAY_ENV": "VERBOSE"}
+    shown = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True)
+    assert shown.returncode == 0, shown.stderr
+    if "OPENMP DISPLAY ENVIRONMENT" not in shown.stdout + shown.stderr:
+        pytest.skip("torch's OpenMP runtime does not display its settings (not GNU OpenMP)")
+    settings = {}
+    for line in (shown.stdout + shown.stderr).splitlines():
+        name, equals, value = line.strip().partition(" = ")
+        if equals:
+            settings[name] = value.strip("'")
+    return settings
+
+
+def test_torchs_openmp_runs_with_the_brief_spin_or_the_users_choice():
+    environ = {key: value for key, value in os.environ.items() if key not in BRIEF_SPIN}
+    shown = _openmp_settings(environ)
+    if SPIN_COUNT_VARIABLE not in shown:
+        pytest.skip("torch's OpenMP runtime is not GNU OpenMP, which alone reads the spin count")
+    assert (shown[WAIT_POLICY_VARIABLE], shown[SPIN_COUNT_VARIABLE]) == ("PASSIVE", str(SPIN_COUNT))
+    assert _openmp_settings({**environ, SPIN_COUNT_VARIABLE: "7"})[SPIN_COUNT_VARIABLE] == "7"
+    shown = _openmp_settings({**environ, WAIT_POLICY_VARIABLE: "ACTIVE"})  # spins for minutes
+    assert (shown[WAIT_POLICY_VARIABLE], shown[SPIN_COUNT_VARIABLE]) == ("ACTIVE", "30000000000")
+
+
+@pytest.mark.parametrize(
+    ("chosen", "expected"),
+    [
+        ({}, ("PASSIVE", str(SPIN_COUNT))),
+        ({WAIT_POLICY_VARIABLE: "ACTIVE"}, ("ACTIVE", "")),
+        ({SPIN_COUNT_VARIABLE: "0"}, ("", "0")),
+    ],
+)
+def test_a_slurm_job_script_sets_the_same_unless_the_user_chose(chosen, expected):
+    environ = {key: value for key, value in os.environ.items() if key not in BRIEF_SPIN}
+    script = "\n".join([*JOB_SETUP, f'echo "${WAIT_POLICY_VARIABLE},${SPIN_COUNT_VARIABLE}"'])
+    shown = subprocess.run(["bash", "-c", script], env={**environ, **chosen}, capture_output=True, text=True)
+    assert shown.returncode == 0 and tuple(shown.stdout.strip().split(",")) == expected

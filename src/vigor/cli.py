@@ -74,11 +74,11 @@ def user_errors(command):
 def _threads(threads: int | None = None) -> None:
     """torch's threads (``--threads``, else OMP_NUM_THREADS, else every core) and a malloc that keeps freed
     memory, for the commands that compute."""
-    from vigor.machine import thread_count, wait_passively
+    from vigor.machine import thread_count, wait_briefly
 
     # before torch loads OpenMP, which reads (and complains about) the variables
     count = thread_count(threads)
-    wait_passively()
+    wait_briefly()
     from vigor.runtime import configure_threads, keep_freed_memory
 
     configure_threads(count)

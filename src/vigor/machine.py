@@ -4,6 +4,7 @@ use it): the cores this process may use and the thread count a run takes from th
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 from vigor.errors import UserError
 
@@ -39,14 +40,30 @@ def thread_count(requested: int | None = None) -> int:
     return int(first)
 
 
-#: OpenMP's wait policy, which a run sets to PASSIVE unless the user chose one (see :func:`wait_passively`)
+#: OpenMP's wait policy and GNU OpenMP's spin count, which a run sets unless the user chose either
+#: (see :func:`wait_settings`)
 WAIT_POLICY_VARIABLE = "OMP_WAIT_POLICY"
+SPIN_COUNT_VARIABLE = "GOMP_SPINCOUNT"
+#: how many turns of GNU OpenMP's busy-wait loop an idle thread spins before it sleeps: some microseconds
+#: (BENCHMARKS.md, "Threads": the Zen 5 measurement of 100 to 30,000)
+SPIN_COUNT = 1000
 
 
-def wait_passively() -> None:
-    """Make OpenMP's idle threads sleep rather than spin (``OMP_WAIT_POLICY=PASSIVE``) unless the user set a
-    policy; it must happen before torch loads OpenMP. With the default policy two runs of two threads each
-    on two cores took 5x as long as two runs of one thread (every thread spins on a core another process
-    needs); passive waiting makes a single two-thread run 15-22 % slower than spinning and keeps two such
-    runs within 1.2-1.6x of the one-thread pair (BENCHMARKS.md, "Threads")."""
-    os.environ.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")
+def wait_settings(environ: Mapping[str, str]) -> dict[str, str]:
+    """The OpenMP variables a run adds to ``environ``: passive waiting (``OMP_WAIT_POLICY=PASSIVE``) after a
+    brief spin (``GOMP_SPINCOUNT``, which torch's GNU OpenMP reads before the policy; other OpenMP runtimes
+    sleep at once), or nothing when the user set either variable.
+
+    With OpenMP's default (spinning for about 3 ms) two runs of two threads each on two cores took 5x as
+    long as two runs of one thread: every idle thread spins on a core another process needs. Sleeping at
+    once costs a single run's small kernels a wake-up each: on the Zen 5 the planar iteration on two
+    threads took 0.65-0.83 s with passive waiting, 0.49-0.56 s with the brief spin, and two such runs
+    side by side took 13-20 % longer with it than with passive waiting (BENCHMARKS.md, "Threads")."""
+    if WAIT_POLICY_VARIABLE in environ or SPIN_COUNT_VARIABLE in environ:
+        return {}
+    return {WAIT_POLICY_VARIABLE: "PASSIVE", SPIN_COUNT_VARIABLE: str(SPIN_COUNT)}
+
+
+def wait_briefly() -> None:
+    """Set :func:`wait_settings` in this process's environment; it must happen before torch loads OpenMP."""
+    os.environ.update(wait_settings(os.environ))

@@ -25,17 +25,18 @@ from vigor.errors import RunInterrupted, UserError, writing
 from vigor.experiments.records import bookkeeping, record_failure, record_spec
 from vigor.experiments.spec import SweepRun, SweepSpec, load_spec
 from vigor.experiments.sweep import attempt_in_process, todo
-from vigor.machine import available_cores
+from vigor.machine import SPIN_COUNT_VARIABLE, WAIT_POLICY_VARIABLE, available_cores, wait_settings
 from vigor.runtime import configure_threads
 
 #: Defaults of the Slurm settings (a spec's ``slurm`` mapping and the command line override them).
 SLURM_DEFAULTS = {"time_min": 240, "mem_gb": 8, "cpus_per_task": 1, "array_parallelism": 256}
 #: The job script's lines before the run (submitit's ``slurm_setup``): OpenMP's threads from the job's
-#: CPUs, and passive waiting unless the user chose a policy (vigor.machine.wait_passively), both set before
-#: Python starts.
+#: CPUs, and the brief spin and passive waiting unless the user chose either (vigor.machine.wait_settings),
+#: all set before Python starts.
 JOB_SETUP = [
     'export OMP_NUM_THREADS="${SLURM_CPUS_PER_TASK:-1}" MKL_NUM_THREADS="${SLURM_CPUS_PER_TASK:-1}"',
-    'export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"',
+    f'[ -n "${{{WAIT_POLICY_VARIABLE}+set}}${{{SPIN_COUNT_VARIABLE}+set}}" ] || export '
+    + " ".join(f"{name}={value}" for name, value in wait_settings({}).items()),
 ]
 #: The signal submitit asks Slurm to send before the time limit; set before submitit is imported.
 PREEMPT_SIGNAL = "USR1"

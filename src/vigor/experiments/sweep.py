@@ -54,7 +54,7 @@ from vigor.experiments.records import (
     record_spec,
 )
 from vigor.experiments.spec import SweepRun, SweepSpec
-from vigor.machine import THREADS_VARIABLE, WAIT_POLICY_VARIABLE, available_cores
+from vigor.machine import THREADS_VARIABLE, available_cores, wait_settings
 from vigor.runs import LOCK, RunBusy, RunDirectory, holds_lock
 from vigor.settings import read_run_config
 
@@ -367,7 +367,7 @@ def run_local(
             log.parent.mkdir(parents=True, exist_ok=True)
             handle = log.open("a")
         env = {**os.environ, THREADS_VARIABLE: threads, "MKL_NUM_THREADS": threads}
-        env.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")  # see vigor.machine.wait_passively
+        env.update(wait_settings(env))
         with handle:
             handle.write(
                 f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(worker_command(spec, run))}\n"
