@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import vigor.demos.builtin as builtin
 from vigor.demos import load_demos
 from vigor.demos.builtin import builtin_dataset
 from vigor.demos.dataset import (
@@ -26,6 +27,7 @@ from vigor.demos.split import balanced, expert_descriptors, split_data
 from vigor.errors import UserError
 from vigor.runner import prepare, resolve_config
 from vigor.tasks import TASKS
+from vigor.tasks.base import ExpertFailure
 from vigor.tasks.box_pusher import packaged_dataset_path
 from vigor.tasks.planar_reacher import PlanarReacher
 
@@ -607,3 +609,22 @@ def test_the_split_digest_covers_a_files_values_and_not_the_last_bits_of_generat
     }
     digests = {digest(read)} | {digest(replace(read, **{key: value})) for key, value in changes.items()}
     assert len(digests) == 1 + len(changes) and reference not in digests
+
+
+@pytest.mark.parametrize(
+    "error", [ExpertFailure("context 3 has too few successful strategies"), RuntimeError("a kernel failed")]
+)
+def test_an_expert_that_cannot_solve_is_one_line_and_any_other_error_a_traceback(monkeypatch, error) -> None:
+    spec = builtin.task_spec("planar-reacher")
+
+    def failing_expert(*args: object) -> None:
+        raise error
+
+    monkeypatch.setattr(builtin, "task_spec", lambda name: replace(spec, expert=failing_expert))
+    task = PlanarReacher()
+    if isinstance(error, ExpertFailure):
+        with pytest.raises(UserError, match="the planar-reacher synthetic expert: context 3 has too few"):
+            builtin_dataset(task, num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=11)
+    else:
+        with pytest.raises(RuntimeError, match="a kernel failed"):
+            builtin_dataset(task, num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=11)

@@ -16,7 +16,7 @@ from vigor.arrays import MAX_BYTES_VARIABLE, max_bytes
 from vigor.demos.dataset import DemoDataset, load_dataset
 from vigor.errors import UserError
 from vigor.tasks import task_spec
-from vigor.tasks.base import Task
+from vigor.tasks.base import ExpertFailure, Task
 
 BUILTIN_SEED = 20221214
 
@@ -73,7 +73,7 @@ def builtin_dataset(
     key = (task.name, task.descriptor, num_contexts, num_demo_contexts, demos_per_context, seed)
     if key not in _cache:
         rng = np.random.default_rng(seed)
-        try:  # the experts refuse counts they cannot serve and contexts they cannot solve
+        try:  # the experts refuse counts they cannot serve (ValueError) and contexts they cannot solve
             if builtin.contexts_and_demos is not None:
                 contexts, demos = builtin.contexts_and_demos(
                     task, num_contexts, num_demo_contexts, demos_per_context, rng
@@ -83,7 +83,7 @@ def builtin_dataset(
                 demos = task_spec(task.name).expert(
                     task, contexts[:num_demo_contexts], demos_per_context, rng
                 )
-        except (ValueError, RuntimeError) as error:
+        except (ValueError, ExpertFailure) as error:
             raise UserError(f"the {task.name} synthetic expert: {error}") from None
         flat = demos.trajectories.reshape(-1, *demos.trajectories.shape[2:])
         descriptors = task.descriptors(flat, np.repeat(contexts[:num_demo_contexts], demos_per_context, 0))

@@ -41,6 +41,12 @@ def as_tensor(x: ArrayLike) -> torch.Tensor:
     return torch.as_tensor(x, dtype=torch.float64)
 
 
+class ExpertFailure(RuntimeError):
+    """A synthetic expert could not solve the contexts it was given (too few successful strategies after its
+    attempts). Bad arguments are a ``ValueError``; ``vigor`` reports either in one line, and any other error
+    of an expert keeps its traceback, since it is a bug."""
+
+
 @dataclass
 class ExpertDemonstrations:
     """Synthetic expert demonstrations for a set of contexts.

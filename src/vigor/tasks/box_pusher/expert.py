@@ -15,7 +15,7 @@ cost is below ``GOOD_ENOUGH``, and a context stops once 2 of its strategies are 
 The demonstrations of a context are the best sample of each strategy that reached ``ACCEPT_DISTANCE``
 (1.2 cm, a margin under the 1.5 cm success threshold), best first; missing ones are filled with the
 accepted samples farthest (mean path distance) from those already chosen. A context needs at least
-``min(2, num_demos)`` accepted strategies; a context without them raises ``RuntimeError``. The
+``min(2, num_demos)`` accepted strategies; a context without them raises ``ExpertFailure``. The
 simulation is deterministic (bit-identical for any batch composition), so the stored demonstrations
 (rollouts of the stored weights) re-simulate to the same final poses.
 """
@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from vigor.tasks.base import ExpertDemonstrations, Task
+from vigor.tasks.base import ExpertDemonstrations, ExpertFailure, Task
 from vigor.tasks.box_pusher.scene import BOX_HALF_SIZE, BOX_START, ROD_RADIUS
 from vigor.tasks.box_pusher.task import NUM_STRATA, corner_distance, target_poses
 
@@ -138,13 +138,13 @@ def box_pusher_expert(
     task: Task, contexts: np.ndarray, num_demos: int, rng: np.random.Generator
 ) -> ExpertDemonstrations:
     """``num_demos`` accepted pushes per given context (module docstring): weights ``[C, N, 14]`` and
-    their rollouts ``[C, N, 50, 2]``; ``RuntimeError`` when a context has too few successful strategies."""
+    their rollouts ``[C, N, 50, 2]``; ``ExpertFailure`` when a context has too few successful strategies."""
     contexts = np.asarray(contexts, dtype=np.float64)
     history_w, history_d, best, best_distance = cem_search(task, contexts, rng)
     demos = np.empty((len(contexts), num_demos, task.promp.num_params))
     for c in range(len(contexts)):
         if not _accepted(best_distance[c : c + 1], num_demos)[0]:
-            raise RuntimeError(
+            raise ExpertFailure(
                 f"box-pusher expert: context {c} {np.round(contexts[c], 3).tolist()} has too few "
                 f"successful strategies (best distances {np.round(best_distance[c], 4).tolist()})"
             )
@@ -177,7 +177,7 @@ def expert_contexts_and_demos(
     while min(len(k) for k in kept) < per_cell:
         rounds += 1
         if rounds > 5:
-            raise RuntimeError("box-pusher expert: too few reachable contexts after 5 rounds of candidates")
+            raise ExpertFailure("box-pusher expert: too few reachable contexts after 5 rounds of candidates")
         missing = max(per_cell - len(k) for k in kept)
         candidates = task.sample_contexts(cells * CANDIDATES_PER_CONTEXT * missing, rng)
         needed = np.array([len(kept[i % cells]) < per_cell for i in range(len(candidates))])

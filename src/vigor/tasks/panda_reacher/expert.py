@@ -23,7 +23,7 @@ shipped). Every demonstration is made in three stages, batched over all ``C * N`
    raw trajectory and rollout: it must come within ``MARGIN_RADIUS`` of target 1 at some step and end
    within it of target 2, stay ``ROLLOUT_LIMIT_MARGIN`` inside the joint limits and be smooth. The ones
    that fail are drawn again with a new jitter (not needed on the task's context box, including its
-   corners; after ``MAX_ATTEMPTS`` a ``RuntimeError`` is raised).
+   corners; after ``MAX_ATTEMPTS`` a ``ExpertFailure`` is raised).
 
 Both ``trajectories`` and the rollouts of ``weights`` succeed. Their per-step means over joints of the
 squared velocity and acceleration stay below the maxima of the original (human) Panda data (0.055 and
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from vigor.promp import ProMP
-from vigor.tasks.base import ExpertDemonstrations, Task
+from vigor.tasks.base import ExpertDemonstrations, ExpertFailure, Task
 from vigor.tasks.panda_reacher.kinematics import (
     JOINT_LIMITS,
     NUM_JOINTS,
@@ -124,7 +124,7 @@ def panda_expert(
         inverse-kinematics joint trajectories (before the fit), both float64.
 
     Raises:
-        RuntimeError: when some demonstration still fails after ``MAX_ATTEMPTS`` draws (contexts far
+        ExpertFailure: when some demonstration still fails after ``MAX_ATTEMPTS`` draws (contexts far
             outside the task's distribution).
     """
     contexts = np.asarray(contexts, dtype=np.float64)
@@ -150,7 +150,7 @@ def panda_expert(
         if todo.size == 0:
             break
     else:
-        raise RuntimeError(
+        raise ExpertFailure(
             f"the synthetic Panda expert failed on {todo.size} of {size} demonstrations "
             f"(contexts {np.unique(todo // num_demos).tolist()})"
         )
