@@ -14,7 +14,10 @@ import dataclasses
 import os
 import time
 
+from vigor.machine import wait_briefly
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+wait_briefly()  # OpenMP's idle threads wait as under `vigor train`, unless the caller chose
 
 import torch  # noqa: E402
 
