@@ -62,6 +62,13 @@ def test_the_rule_stops_only_on_an_evaluated_iteration_and_needs_its_metrics():
     assert not converged([], RULE)
 
 
+def test_a_window_of_nan_metrics_is_not_convergence():
+    rows = _rows([1, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2])
+    for row in rows[1:]:
+        row["train/distinct_solutions"] = "nan"  # diverged: no new best, and no value at all
+    assert converged_at(rows, RULE) is None
+
+
 QUICK = [
     *QUICK_VIGOR,
     "policy.samples_per_component=352",

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from vigor import interrupts, names
-from vigor.errors import RunInterrupted, UserError
+from vigor.errors import NumericalFailure, RunInterrupted, UserError
 from vigor.progress import BarProgress, PlainProgress
 
 if TYPE_CHECKING:
@@ -51,16 +51,16 @@ def printable(text: str) -> str:
 
 
 def user_errors(command):
-    """Turn :class:`UserError` into one line on stderr and exit status 2, and a run stopped by a signal
-    into one line and exit status 128 + the signal's number (the shell's convention)."""
+    """Turn :class:`UserError` into one line on stderr and exit status 2, :class:`NumericalFailure` into one
+    line and 1, and a run stopped by a signal into one line and 128 + the signal's number (the shell's)."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
         try:
             return command(*args, **kwargs)
-        except UserError as error:
+        except (UserError, NumericalFailure) as error:  # bad input: 2; values that turned non-finite: 1
             print(f"error: {printable(str(error))}", file=sys.stderr)
-            raise typer.Exit(2) from None
+            raise typer.Exit(2 if isinstance(error, UserError) else 1) from None
         except RunInterrupted as stop:
             print(f"stopped: {stop}", file=sys.stderr)
             raise typer.Exit(128 + stop.signal_number) from None

@@ -18,6 +18,13 @@ class UserError(Exception):
     """
 
 
+class NumericalFailure(Exception):
+    """Values turned NaN or infinite where a run cannot go on: a discriminator's inputs, weights or optimiser
+    state, or the state a checkpoint would hold. The message names what and where; the last checkpoint
+    stays as it was. (A failure one component can skip, a surrogate or a dual, is counted in the metrics
+    instead, docs/decisions.md.)"""
+
+
 class RunInterrupted(Exception):
     """A run stopped at a safe point on a signal (SIGTERM, SIGINT): its checkpoint and rows are consistent.
 

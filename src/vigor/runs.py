@@ -46,7 +46,7 @@ import yaml
 
 from vigor import __version__
 from vigor.config import Config, read_yaml
-from vigor.errors import UserError, write_problem, writing
+from vigor.errors import NumericalFailure, UserError, write_problem, writing
 from vigor.files import write_atomically
 
 CHECKPOINT = "state.pt"
@@ -336,9 +336,15 @@ class RunDirectory:
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """Write ``state`` atomically, behind the digest header; on failure the previous checkpoint stays
-        as it was."""
+        as it was. A state that :func:`checkpoint_problem` refuses (a NaN that diverged) is not written:
+        :meth:`load_checkpoint` would refuse it, so it must not replace the last one a resume can use."""
         import torch  # only the checkpoints need it (module docstring)
 
+        problem = checkpoint_problem(state)
+        if problem:
+            raise NumericalFailure(
+                f"{self.checkpoints / CHECKPOINT}: not replaced, the run's state: {problem}"
+            )
         buffer = framed_checkpoint_buffer(lambda into: torch.save(state, into))
         with writing(self.checkpoints):
             self.checkpoints.mkdir(parents=True, exist_ok=True)

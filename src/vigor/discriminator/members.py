@@ -28,7 +28,7 @@ import torch
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.dropout import DropoutMasks, MemberSubsetMasks
 from vigor.discriminator.nets import EnsembleDiscriminator
-from vigor.errors import UserError
+from vigor.errors import NumericalFailure, UserError
 from vigor.optim import Adam, EarlyStopping
 from vigor.runtime import native_bfloat16_units
 
@@ -131,6 +131,7 @@ class MemberEnsemble:
 
     #: what a checkpoint holds, for the error message of a mismatching one
     _checkpoint_name = "ensemble"
+    _noun = "members"  #: what the errors call the networks
 
     def __init__(
         self,
@@ -235,7 +236,34 @@ class MemberEnsemble:
                 f"{name}: expected {dim} dimensions ending in [T={self.num_steps}, "
                 f"F={self.num_features}], got {list(x.shape)}"
             )
-        return x.to(device=self.device, dtype=torch.float32)
+        x = x.to(device=self.device, dtype=torch.float32)
+        if not bool(torch.isfinite(x).all()):  # one member's NaN would reach every member (the shared head)
+            raise NumericalFailure(
+                f"the {self._noun}' inputs ({name}) hold NaN or infinite values: the task's descriptors of "
+                "those trajectories are not finite"
+            )
+        return x
+
+    def _check_finite(self, optimizer: Adam, losses: torch.Tensor) -> None:
+        """Refuse a fit whose training diverged: ``losses`` ``[E]`` (each member's last recorded training
+        loss), the weights and the Adam moments must be finite, or the next fits and the rewards would
+        carry the NaN on (early stopping restores weights, not moments)."""
+        state = (optimizer.flat, optimizer.exp_avg, optimizer.exp_avg_sq)
+        finite = [torch.isfinite(losses), *(self._member_all(torch.isfinite(t), optimizer) for t in state)]
+        failed = ~torch.stack(finite).all(dim=0)
+        if bool(failed.any()):
+            members = failed.nonzero().flatten().tolist()
+            raise NumericalFailure(
+                f"the {self._noun}' training diverged: member(s) {members} have NaN or infinite "
+                "losses, weights or optimiser state"
+            )
+
+    def _member_all(self, values: torch.Tensor, optimizer: Adam) -> torch.Tensor:
+        """``[P_total]`` bool -> ``[E]``: whether every element of each member is true."""
+        if optimizer.member_of is None:
+            return values.all().expand(self.num_members)
+        bad = torch.zeros(self.num_members, dtype=torch.int64, device=values.device)
+        return bad.index_add_(0, optimizer.member_of, (~values).long()) == 0
 
     @torch.no_grad()
     def reward(self, descriptors: torch.Tensor) -> torch.Tensor:

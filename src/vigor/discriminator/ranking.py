@@ -137,6 +137,7 @@ class RankingRewardEnsemble(MemberEnsemble):
     """
 
     _checkpoint_name = "reward"
+    _noun = "ranking reward networks"
 
     # ------------------------------------------------------------------------------------------ training
     @flush_denormals()  # subnormal gradients late in training slow every step down (see vigor.runtime)
@@ -215,6 +216,7 @@ class RankingRewardEnsemble(MemberEnsemble):
                 last_saved = time.monotonic()
         p.restore(p.active & p.has_best)  # ran out of epochs: back to the best validation state as well
         self.network.eval()
+        self._check_finite(opt, p.last["loss"])
         return self._results(p, x_val, l_val)
 
     def _ranked(

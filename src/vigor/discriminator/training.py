@@ -65,6 +65,7 @@ class DiscriminatorEnsemble(MemberEnsemble):
     arguments are :class:`~vigor.discriminator.members.MemberEnsemble`'s)."""
 
     _checkpoint_name = "discriminator"
+    _noun = "discriminators"
 
     def __init__(
         self,
@@ -120,6 +121,7 @@ class DiscriminatorEnsemble(MemberEnsemble):
             stopping.epoch += 1
 
         self.network.eval()
+        self._check_finite(self.optimizer, stopping.last["loss"])
         self.num_fits += 1
         last = stopping.last
         self.member_metrics = {

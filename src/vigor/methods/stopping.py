@@ -38,7 +38,7 @@ def converged(rows: Sequence[Mapping[str, Any]], training: TrainingConfig) -> bo
         ]
         before = [v for i, v in values if i <= last - training.window and math.isfinite(v)]
         recent = [v for i, v in values if i > last - training.window and math.isfinite(v)]
-        if not before or (recent and max(recent) > max(before) + training.tolerance):
+        if not before or not recent or max(recent) > max(before) + training.tolerance:  # NaN: not converged
             return False
     return True
 
