@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 
 import numpy as np
 import pytest
 import scipy.stats
+import sklearn.mixture
 import torch
 import torch.nn.functional as F
 from typer.testing import CliRunner
@@ -88,10 +90,22 @@ def test_all_pairs_loss_and_ranking_quality_match_brute_force() -> None:
 
 
 # ----------------------------------------------------------------------------------- EM and samples
+def test_em_reports_contexts_it_left_unconverged_and_components_without_weight(monkeypatch) -> None:
+    distinct = np.random.default_rng(1).normal(size=(2, 5))
+    em = fit_em_mixtures(distinct[[0, 0, 0, 0, 1]][None], num_components=4, seed=0)  # 5 demos, 2 distinct
+    assert float(em.weights.min()) < 1e-6  # more components than distinct demonstrations
+
+    one_step = functools.partial(sklearn.mixture.GaussianMixture, max_iter=1)  # scikit-learn's EM, cut short
+    monkeypatch.setattr(sklearn.mixture, "GaussianMixture", one_step)
+    em = fit_em_mixtures(np.random.default_rng(2).normal(size=(3, 30, 5)), num_components=3, seed=0)
+    assert em.unconverged_contexts == 3
+
+
 def test_em_mixtures_clamp_components_and_noise_levels_scale_the_spread() -> None:
     rng = np.random.default_rng(0)
     em = fit_em_mixtures(rng.normal(size=(3, 2, 5)), num_components=3, seed=0)
     assert em.weights.shape == (3, 2) and em.means.shape == em.variances.shape == (3, 2, 5)
+    assert em.unconverged_contexts == 0
     em = fit_em_mixtures(rng.normal(size=(2, 40, 5)), num_components=1, seed=0)
     config = resolve_config("planar-reacher", "drex").drex
     multipliers = noise_multipliers(config)
@@ -231,6 +245,7 @@ def test_cli_run_directory_and_resume_after_interruption(tmp_path, monkeypatch) 
             assert key in summary[split]
     learning = summary["reward_learning"]
     assert learning["em_components"] == 3 and learning["samples_per_level_and_context"] == 40
+    assert learning["em_unconverged_contexts"] == 0 and 0 < learning["em_smallest_weight"] <= 1 / 3
     assert len(learning["members"]["validation_spearman"]) == 2 and -1 <= learning["heldout_spearman"] <= 1
     rows = _rows(full / "metrics.csv")
     assert [r["iteration"] for r in rows] == ["0", "1", "2"]

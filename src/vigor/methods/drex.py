@@ -83,6 +83,8 @@ class EmMixtures:
     weights: torch.Tensor
     means: torch.Tensor
     variances: torch.Tensor
+    #: contexts whose EM stopped at scikit-learn's iteration limit unconverged (its fit is used all the same)
+    unconverged_contexts: int = 0
 
     @property
     def num_components(self) -> int:
@@ -104,17 +106,18 @@ def fit_em_mixtures(expert_weights: np.ndarray, num_components: int, seed: int) 
 
     Ct, n, D = expert_weights.shape
     K = min(num_components, n)
-    weights, means, variances = [], [], []
+    weights, means, variances, unconverged = [], [], [], 0
     for context in expert_weights:
         em = GaussianMixture(K, covariance_type="diag", reg_covar=EM_REG_COVAR, random_state=seed)
-        with warnings.catch_warnings():  # a handful of points converge or not; either fit is usable
-            warnings.simplefilter("ignore", ConvergenceWarning)
+        with warnings.catch_warnings():  # a handful of points converge or not; either fit is usable, and
+            warnings.simplefilter("ignore", ConvergenceWarning)  # the summary counts the ones that did not
             em.fit(np.asarray(context, dtype=np.float64))
         weights.append(em.weights_)
         means.append(em.means_)
         variances.append(em.covariances_)
+        unconverged += not em.converged_
     as_tensor = lambda values: torch.as_tensor(np.stack(values), dtype=torch.float64)  # noqa: E731
-    return EmMixtures(as_tensor(weights), as_tensor(means), as_tensor(variances))
+    return EmMixtures(as_tensor(weights), as_tensor(means), as_tensor(variances), unconverged)
 
 
 def noise_multipliers(drex: DrexConfig) -> torch.Tensor:
@@ -200,6 +203,9 @@ def learn_reward(
         "heldout_spearman": quality["spearman"],
         "heldout_pair_accuracy": quality["pair_accuracy"],
         "em_components": em.num_components,
+        # a component with next to no weight: fewer distinct demonstrations than components in a context
+        "em_smallest_weight": float(em.weights.min()),
+        "em_unconverged_contexts": em.unconverged_contexts,
         "noise_multipliers": multipliers.tolist(),
         "samples_per_level_and_context": n,
         "num_samples": int(levels.numel()),
