@@ -1,6 +1,6 @@
 """A method of one's own, in one file: random search over mixtures (``tests/test_conformance.py``).
 
-Written only from the documented method contract (README, "Adding a method"): every iteration draws one
+Written only from the documented method contract (README, "A new method"): every iteration draws one
 candidate mixture per context around the current one and keeps it. It learns nothing, which is the point:
 :func:`vigor.testing.check_method` checks the contract, not the learning.
 """

@@ -70,7 +70,7 @@ class PlanarReacher(TwoTargetReacher):
 
     name = "planar-reacher"
     context_dim = 4
-    action_bound = 1.0  #: rad per step; the demonstrations' increments reach 0.76
+    action_bound = 1.0  #: rad per step; demonstrated increments reach 0.60 (built in), 0.76 (human fits)
     descriptor_variants = ("geometric", "angles", "linkwise")
     versatility_threshold = 1.0
     target_radius = TARGET_RADIUS
