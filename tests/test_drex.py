@@ -216,6 +216,34 @@ TINY = [
 ]  # fmt: skip
 
 
+def test_an_epoch_that_left_the_fit_non_finite_keeps_the_last_in_fit_checkpoint(
+    tmp_path, monkeypatch
+) -> None:
+    """A member diverging mid-fit, which early stopping undoes: the in-fit checkpoints of the NaN epochs
+    are skipped (a resume could not load them), and the run goes on to its summary."""
+    monkeypatch.setattr(drex, "REWARD_CHECKPOINT_EVERY_S", 0.0)  # an in-fit checkpoint after every epoch
+    train_epoch, epochs = RankingRewardEnsemble._train_epoch, []
+
+    def diverge_in_epoch_2(self, *args):
+        loss = train_epoch(self, *args)
+        if len(epochs) == 2:  # epoch 1 is the first that counts (warmup 0): both members have a best
+            with torch.no_grad():
+                next(self.network.parameters())[1].fill_(math.nan)
+        epochs.append(loss)
+        return loss
+
+    monkeypatch.setattr(RankingRewardEnsemble, "_train_epoch", diverge_in_epoch_2)
+    config = resolve_config("planar-reacher", "drex", overrides=TINY, seed=2, iterations=1)
+    task = get_task("planar-reacher")
+    run = RunDirectory(tmp_path / "run")
+    run.write_config(config)
+    driver.train(Drex(config, task, split_data(config, task, load_demos("builtin", task), "builtin")), run)
+    assert not torch.isfinite(epochs[3]).any()  # the fit did diverge
+    learning = json.loads((run.path / "summary.json").read_text())["reward_learning"]
+    assert learning["members"]["best_epoch"] == [1, 1]
+    assert run.load_checkpoint()["iteration"] == 1
+
+
 def _set(assignments: list[str]) -> list[str]:
     return [part for assignment in assignments for part in ("--set", assignment)]
 

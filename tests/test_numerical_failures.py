@@ -14,7 +14,9 @@ from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.ranking import RankingRewardEnsemble
 from vigor.discriminator.training import DiscriminatorEnsemble
 from vigor.errors import NumericalFailure
-from vigor.runs import CHECKPOINT, RunDirectory
+from vigor.methods.bc_trajectory import TrajectoryBCTrainer
+from vigor.runs import CHECKPOINT, RunDirectory, checkpoint_problem
+from vigor.settings import TrajectoryBCConfig
 
 T, F = 30, 4
 SMALL = DiscriminatorConfig(num_discriminators=3, max_epochs=3, patience=1, warmup=0)
@@ -26,18 +28,21 @@ def _data(E: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf])
-def test_non_finite_descriptors_are_refused_before_any_member_trains(value):
+def test_non_finite_training_data_are_refused_and_a_non_finite_reward_stays_in_its_sample(value):
     ensemble = DiscriminatorEnsemble(SMALL, F, T, seed=0, device="cpu")
     expert, learner = _data()
     before = ensemble.optimizer.flat.clone()
     learner[2, 5, 7, 1] = value
-    with pytest.raises(NumericalFailure, match=r"discriminators' inputs \(learner\) hold NaN or infinite"):
+    with pytest.raises(NumericalFailure, match=r"discriminators' training data \(learner\) hold NaN or inf"):
         ensemble.fit(expert, learner)
     assert torch.equal(ensemble.optimizer.flat, before)
-    series = torch.zeros(4, T, F)
+    # scoring: the other samples' rewards are untouched (the MORE step skips the component whose sample
+    # has the NaN reward as a failed surrogate)
+    series = torch.randn(4, T, F, generator=torch.Generator().manual_seed(3))
+    clean = ensemble.reward(series)
     series[3, 0, 0] = value
-    with pytest.raises(NumericalFailure, match=r"inputs \(descriptors\)"):
-        ensemble.reward(series)
+    rewards = ensemble.reward(series)
+    assert not math.isfinite(rewards[3]) and torch.equal(rewards[:3], clean[:3])
 
 
 def test_a_diverged_discriminator_fit_names_its_members():
@@ -48,19 +53,39 @@ def test_a_diverged_discriminator_fit_names_its_members():
     # step of that member is NaN
     member_1 = ensemble.optimizer.member_of == 1
     ensemble.optimizer.exp_avg_sq[member_1] = math.nan
-    with pytest.raises(NumericalFailure, match=r"training diverged: member\(s\) \[.*1.*\]"):
+    with pytest.raises(NumericalFailure, match=r"training diverged: member\(s\) \[(\d, )*1(, \d)*\]"):
         ensemble.fit(expert, learner)
 
 
-def test_a_diverged_ranking_fit_is_refused_rather_than_a_random_reward():
-    config = DiscriminatorConfig(num_discriminators=2, max_epochs=4, patience=1, warmup=0)
-    reward = RankingRewardEnsemble(config, F, T, seed=0, device="cpu")
+RANKING = DiscriminatorConfig(num_discriminators=2, max_epochs=8, patience=2, warmup=0)
+
+
+def _ranked() -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(1)
-    descriptors, levels = torch.randn(40, T, F, generator=g), torch.arange(40) % 4
+    levels = torch.arange(60) % 4
+    return torch.randn(60, T, F, generator=g) + levels.view(-1, 1, 1) * 0.5, levels
+
+
+def test_a_ranking_fit_without_any_finite_validation_loss_is_refused_rather_than_a_random_reward():
+    reward = RankingRewardEnsemble(RANKING, F, T, seed=0, device="cpu")
     with torch.no_grad():
         next(reward.network.parameters()).fill_(math.inf)  # every output NaN: no epoch improves
     with pytest.raises(NumericalFailure, match="ranking reward networks' training diverged"):
-        reward.fit(descriptors, levels)
+        reward.fit(*_ranked())
+
+
+def test_a_ranking_fit_that_early_stopping_rescued_hands_on_its_best_weights():
+    reward = RankingRewardEnsemble(RANKING, F, T, seed=0, device="cpu")
+
+    def diverge_after_epoch_1(row: dict) -> None:
+        if row["epoch"] == 1:  # a member's weights go NaN after both had a best epoch; the NaN then
+            with torch.no_grad():  # reaches every member through the shared head
+                next(reward.network.parameters())[1].fill_(math.nan)
+
+    result = reward.fit(*_ranked(), on_epoch=diverge_after_epoch_1)
+    assert result["members"]["best_epoch"] == [1, 1]
+    assert all(torch.isfinite(p).all() for p in reward.network.parameters())
+    assert torch.isfinite(reward.reward(_ranked()[0])).all()
 
 
 def test_a_non_finite_state_does_not_replace_the_last_checkpoint(tmp_path):
@@ -84,3 +109,15 @@ def test_the_cli_reports_a_numerical_failure_in_one_line_with_status_1(capsys):
         diverging()
     assert stop.value.exit_code == 1
     assert capsys.readouterr().err == "error: the discriminators' training diverged: member(s) [1] have NaN\n"
+
+
+def test_a_trajectory_bc_fit_that_stopped_after_diverging_checkpoints_finite_values():
+    g = torch.Generator().manual_seed(0)
+    inputs, targets = torch.randn(16, 3, generator=g), torch.randn(16, 5, generator=g)
+    bc = TrajectoryBCConfig(layers=1, width=16, batch_size=4, epochs=200, patience=3)
+    trainer = TrajectoryBCTrainer(inputs, targets, bc, torch.Generator().manual_seed(1))
+    trainer.train(20)
+    trainer.optimizer.exp_avg_sq.fill_(math.nan)  # the next step's loss diverges
+    trainer.train(20)
+    assert trainer.stopped and torch.isfinite(trainer.net.params).all()
+    assert checkpoint_problem({"iteration": 1, "trainer": trainer.state_dict()}) is None

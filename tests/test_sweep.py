@@ -20,7 +20,7 @@ import pytest
 import torch
 import yaml
 
-from vigor.errors import UserError
+from vigor.errors import NumericalFailure, UserError
 from vigor.experiments import records
 from vigor.experiments import sweep as sweeps
 from vigor.experiments.spec import load_spec, shipped_specs
@@ -442,6 +442,20 @@ def test_the_lock_waits_out_a_status_test_but_not_a_run(tmp_path):
         with directory.lock(patience_s=30):
             assert time.monotonic() - started < 20
             assert not sweeps.is_locked(directory.path)  # this process's own hold is no other's run
+
+
+def test_a_numerical_failure_is_recorded_as_its_one_line(tmp_path, monkeypatch):
+    spec = load_spec(write_spec(tmp_path, vigor_iterations=2))
+    run = spec.runs[1]
+
+    def diverge(config, directory, resume=False):
+        raise NumericalFailure("the discriminators' training diverged: member(s) [2] ended with NaN")
+
+    monkeypatch.setattr("vigor.runner.train", diverge)
+    with pytest.raises(NumericalFailure):
+        sweeps.attempt_in_process(spec.out, run)
+    error = records.read_failure(spec.out, run)["error"]
+    assert error == "the discriminators' training diverged: member(s) [2] ended with NaN"  # no traceback
 
 
 def test_an_attempt_replaces_the_failure_record_of_the_last(tmp_path, monkeypatch):

@@ -192,7 +192,7 @@ def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_
     try:
         progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
         summary = train_run(resolved, run, resume=resume, progress=progress, max_memory_gib=max_memory)
-    except UserError:
+    except (UserError, NumericalFailure):
         run.remove_if_unused()
         raise
     finally:

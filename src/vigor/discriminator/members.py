@@ -236,27 +236,33 @@ class MemberEnsemble:
                 f"{name}: expected {dim} dimensions ending in [T={self.num_steps}, "
                 f"F={self.num_features}], got {list(x.shape)}"
             )
-        x = x.to(device=self.device, dtype=torch.float32)
-        if not bool(torch.isfinite(x).all()):  # one member's NaN would reach every member (the shared head)
+        return x.to(device=self.device, dtype=torch.float32)
+
+    def _training_input(self, x: torch.Tensor, name: str, dim: int) -> torch.Tensor:
+        """:meth:`_prepare` for a fit's data, which must be finite: the shared head computes all members in
+        one product, so one member's NaN in training would reach every member's logits and weights (in the
+        reward pass a NaN stays in its own sample's reward, which the MORE step skips as a failed
+        surrogate, docs/decisions.md)."""
+        x = self._prepare(x, name, dim)
+        if not bool(torch.isfinite(x).all()):
             raise NumericalFailure(
-                f"the {self._noun}' inputs ({name}) hold NaN or infinite values: the task's descriptors of "
-                "those trajectories are not finite"
+                f"the {self._noun}' training data ({name}) hold NaN or infinite values: the task's "
+                "descriptors of those trajectories are not finite"
             )
         return x
 
-    def _check_finite(self, optimizer: Adam, losses: torch.Tensor) -> None:
-        """Refuse a fit whose training diverged: ``losses`` ``[E]`` (each member's last recorded training
-        loss), the weights and the Adam moments must be finite, or the next fits and the rewards would
-        carry the NaN on (early stopping restores weights, not moments)."""
-        state = (optimizer.flat, optimizer.exp_avg, optimizer.exp_avg_sq)
-        finite = [torch.isfinite(losses), *(self._member_all(torch.isfinite(t), optimizer) for t in state)]
-        failed = ~torch.stack(finite).all(dim=0)
+    def _refuse_diverged(self, failed: torch.Tensor) -> None:
+        """Raise :class:`~vigor.errors.NumericalFailure` naming the members where ``failed`` (``[E]``)."""
         if bool(failed.any()):
             members = failed.nonzero().flatten().tolist()
             raise NumericalFailure(
-                f"the {self._noun}' training diverged: member(s) {members} have NaN or infinite "
-                "losses, weights or optimiser state"
+                f"the {self._noun}' training diverged: member(s) {members} ended with NaN or infinite "
+                "values (losses, weights or optimiser state) or without any finite validation loss"
             )
+
+    def _non_finite(self, optimizer: Adam, *flat: torch.Tensor) -> torch.Tensor:
+        """``[E]``: the members with a NaN or infinite element in any of the ``[P_total]`` tensors."""
+        return ~torch.stack([self._member_all(torch.isfinite(t), optimizer) for t in flat]).all(dim=0)
 
     def _member_all(self, values: torch.Tensor, optimizer: Adam) -> torch.Tensor:
         """``[P_total]`` bool -> ``[E]``: whether every element of each member is true."""

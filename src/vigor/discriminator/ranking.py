@@ -216,14 +216,16 @@ class RankingRewardEnsemble(MemberEnsemble):
                 last_saved = time.monotonic()
         p.restore(p.active & p.has_best)  # ran out of epochs: back to the best validation state as well
         self.network.eval()
-        self._check_finite(opt, p.last["loss"])
+        # a one-off optimiser: only the weights handed on count, and a member that stopped without any
+        # finite validation loss was handed back its random initial network
+        self._refuse_diverged(self._non_finite(opt, opt.flat) | (~p.active & ~p.has_best))
         return self._results(p, x_val, l_val)
 
     def _ranked(
         self, descriptors: torch.Tensor, levels: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, int]:
         """The checked descriptors ``[N, T, F]`` and levels ``[N]`` on the device; the training set size."""
-        x = self._prepare(descriptors, "descriptors")
+        x = self._training_input(descriptors, "descriptors", 3)
         levels = torch.as_tensor(levels, dtype=torch.int64).to(self.device).flatten()
         N = x.shape[0]
         if levels.numel() != N:

@@ -121,7 +121,11 @@ class DiscriminatorEnsemble(MemberEnsemble):
             stopping.epoch += 1
 
         self.network.eval()
-        self._check_finite(self.optimizer, stopping.last["loss"])
+        # warm-started: weights and Adam moments carry over to the next fit, so a member that diverged in
+        # this one (early stopping restores its weights, not its moments) would turn NaN at every later step
+        opt = self.optimizer
+        state = (opt.flat, opt.exp_avg, opt.exp_avg_sq)
+        self._refuse_diverged(~torch.isfinite(stopping.last["loss"]) | self._non_finite(opt, *state))
         self.num_fits += 1
         last = stopping.last
         self.member_metrics = {
@@ -135,8 +139,8 @@ class DiscriminatorEnsemble(MemberEnsemble):
     def _layout(self, expert: torch.Tensor, learner: torch.Tensor) -> tuple[Split, Split]:
         """The training and validation sets of every member (see the module docstring)."""
         E, cfg = self.num_members, self.config
-        expert = self._prepare(expert, "expert", 3)
-        learner = self._prepare(learner, "learner", 4)
+        expert = self._training_input(expert, "expert", 3)
+        learner = self._training_input(learner, "learner", 4)
         if learner.shape[0] != E:
             raise ValueError(f"learner must be [{E}, Nl, T, F], got {list(learner.shape)}")
         Ne, Nl = expert.shape[0], learner.shape[1]

@@ -139,6 +139,9 @@ class TrajectoryBCTrainer:
         early.update(torch.tensor([loss], dtype=torch.float64), {})
         early.epoch += 1  # the completed epochs, as :attr:`epoch` counts them
         self.stopped = not bool(early.active[0])
+        if self.stopped:  # training is over: moments that a diverged epoch left NaN are never used again,
+            for moment in (self.optimizer.exp_avg, self.optimizer.exp_avg_sq):  # and a checkpoint holds
+                moment.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)  # finite values only (vigor.runs)
         return self.stopped
 
     def metrics(self) -> dict[str, float]:

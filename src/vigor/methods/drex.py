@@ -33,6 +33,7 @@ Shapes: ``L`` noise levels, ``Ct`` training contexts, ``n`` samples per level an
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from collections.abc import Callable
@@ -44,7 +45,7 @@ import torch
 from vigor.config import Config
 from vigor.demos.split import ExperimentData
 from vigor.discriminator.ranking import RankingRewardEnsemble, ranking_quality
-from vigor.errors import UserError
+from vigor.errors import NumericalFailure, UserError
 from vigor.evaluation import evaluation_bytes
 from vigor.methods.driver import Method, RunClock, interrupted, provenance
 from vigor.methods.policy_search import (
@@ -282,13 +283,17 @@ class Drex(Method):
         run.truncate_rows(REWARD_LEARNING_CSV, epochs_kept - 1)
 
         def save_partial(fit_state: dict) -> None:
-            run.save_checkpoint(
-                {
-                    "reward_fit": fit_state,
-                    "elapsed_s": clock(),
-                    "made_from": provenance(self.config, self.data),
-                }
-            )
+            # an epoch that left the fit's state non-finite (a member diverging, which early stopping may
+            # still undo; the fit's end decides, vigor.discriminator.ranking) keeps the previous in-fit
+            # checkpoint, the last one a resume could load
+            with contextlib.suppress(NumericalFailure):
+                run.save_checkpoint(
+                    {
+                        "reward_fit": fit_state,
+                        "elapsed_s": clock(),
+                        "made_from": provenance(self.config, self.data),
+                    }
+                )
             if stop_requested():
                 raise interrupted(run, "during reward learning")
 
