@@ -121,3 +121,13 @@ def test_a_trajectory_bc_fit_that_stopped_after_diverging_checkpoints_finite_val
     trainer.train(20)
     assert trainer.stopped and torch.isfinite(trainer.net.params).all()
     assert checkpoint_problem({"iteration": 1, "trainer": trainer.state_dict()}) is None
+
+
+@pytest.mark.parametrize("validation_split", [0.0, 0.01])  # no validation set; one sample: no pair
+def test_a_ranking_fit_without_validation_pairs_runs_every_epoch(validation_split):
+    config = DiscriminatorConfig(
+        num_discriminators=2, max_epochs=6, patience=1, warmup=0, validation_split=validation_split
+    )
+    result = RankingRewardEnsemble(config, F, T, seed=0, device="cpu").fit(*_ranked())
+    assert result["members"]["epochs"] == [6, 6]  # not stopped on a constant validation loss of 0
+    assert all(math.isnan(loss) for loss in result["members"]["validation_loss"])

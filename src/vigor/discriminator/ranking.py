@@ -19,9 +19,10 @@ batched model, on the machinery VIGOR's discriminators share (:mod:`vigor.discri
 * the validation loss is the same loss over **all** non-tie pairs of the validation set (eval mode): the
   expectation the minibatch pairs estimate, without the noise of one random pairing;
 * early stopping per member as VIGOR's discriminators (the first ``warmup + 1`` epochs never count, then
-  ``patience``); a stopped member is frozen and gets its best snapshot back. Unlike VIGOR's warm-started
-  per-iteration training, this is a one-off fit, so a member that runs out of ``max_epochs`` also gets its
-  best validation snapshot back (the intended ``restore_best``).
+  ``patience``; without a non-tie pair in the validation sets all ``max_epochs`` run); a stopped member is
+  frozen and gets its best snapshot back. Unlike VIGOR's warm-started per-iteration training, this is a
+  one-off fit, so a member that runs out of ``max_epochs`` also gets its best validation snapshot back
+  (the intended ``restore_best``).
 
 All randomness (initial weights, shuffles, dropout masks) comes from generators derived from the seed, so a
 fit is reproducible; :meth:`state_dict` stores the trained networks for a resumed run.
@@ -82,7 +83,8 @@ def ranking_loss(returns: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
 
 
 def all_pairs_ranking_loss(returns: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
-    """The mean D-REX loss over all ordered non-tie pairs: ``[E, n]`` returns and levels -> ``[E]``."""
+    """The mean D-REX loss over all ordered non-tie pairs: ``[E, n]`` returns and levels -> ``[E]`` (NaN for
+    a member without any such pair)."""
     E, n = returns.shape
     total = returns.new_zeros(E)
     count = returns.new_zeros(E)
@@ -93,7 +95,7 @@ def all_pairs_ranking_loss(returns: torch.Tensor, levels: torch.Tensor) -> torch
         )
         total += loss.sum((1, 2))
         count += valid.sum((1, 2))
-    return total / count.clamp(min=1)
+    return torch.where(count > 0, total / count.clamp(min=1), math.nan)
 
 
 def ranking_quality(
@@ -190,14 +192,18 @@ class RankingRewardEnsemble(MemberEnsemble):
         x_train, l_train = x[train_index], levels[train_index]  # [E, n, T, F], [E, n]
         x_val, l_val = x[val_index], levels[val_index]
 
+        # validation sets without a non-tie pair (validation_split 0, or a single level) measure nothing:
+        # then, as for VIGOR's discriminators without one, every member runs all max_epochs
+        validating = l_val.shape[1] > 0 and bool((l_val.amin(dim=1) < l_val.amax(dim=1)).all())
         last_saved = time.monotonic()
         while p.epoch < self.config.max_epochs and bool(p.active.any()):
             trained = p.active.clone()
             train_loss = self._train_epoch(opt, x_train, l_train, p.active)
             val_loss = torch.full_like(train_loss, math.nan)
-            if p.counting:  # the first warmup + 1 epochs never count (no validation pass needed)
+            counts = p.counting and validating  # the first warmup + 1 epochs never count
+            if counts:
                 val_loss = all_pairs_ranking_loss(self._returns(x_val), l_val)
-            p.update(val_loss if p.counting else None, {"loss": train_loss})
+            p.update(val_loss if counts else None, {"loss": train_loss})
             if on_epoch is not None:  # (means of empty selections are NaN)
                 on_epoch({
                     "epoch": p.epoch,
