@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -482,6 +483,13 @@ BAD_LAYOUTS: dict[str, tuple[str, Callable[[Path], str], str]] = {
         _replace_file("raw_demonstrations/contexts.npy", lambda p: np.save(p, np.zeros((9, 2, 2)))),
         "has shape [9, 2, 2], expected [C_all, 4]",
     ),
+    "samples-overflowing": (  # finite, but their ProMP fit overflows
+        "raw",
+        _replace_file(
+            "raw_demonstrations/samples.npz", lambda p: np.savez(p, np.full((5, 3, 30, 5), -1e308))
+        ),
+        "angles too large for a ProMP fit",
+    ),
     "angles-from-another-basis": (
         "promp",
         _replace_file("promp_fits/angles.npz", lambda p: np.savez(p, np.zeros((5, 3, 30, 9)))),
@@ -500,7 +508,8 @@ def test_import_bad_layout_gives_one_line_user_error(task: PlanarReacher, tmp_pa
     source, damage, fragment = BAD_LAYOUTS[case]
     root = write_original_layout(tmp_path / "planar_reacher", task)
     damaged = damage(root)
-    with pytest.raises(UserError) as error:
+    with pytest.raises(UserError) as error, warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # the one line is all the user sees
         import_original(root, task, source=source)
     # The weights-vs-angles check names the weights file; every other problem names the damaged file.
     named = str(root / "promp_fits" / "promp_weights.npz") if case == "angles-from-another-basis" else damaged

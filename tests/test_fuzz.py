@@ -346,7 +346,7 @@ def test_original_layout_importer(original_folders, fuzz_counts):
     assert fuzz_counts["original importer"] >= CASES
 
 
-def _values_around(kind: str, valid: str):
+def _values_around(kind: str, valid: str) -> list[str]:
     """Values at, inside and outside a field's declared range, of the wrong type and non-finite."""
     numbers = [-1, 0, 1, 2, 3, 5, 64, 10**6, 10**12, -(10**9), 0.5, 1.5, 0.95, 1e-12]
     if valid.startswith(("[", "(")):
@@ -357,7 +357,7 @@ def _values_around(kind: str, valid: str):
                 numbers += [value, value - 1, value + 1, value - 1e-9, value + 1e-9]
     weird = ["nan", ".inf", "-.inf", "true", "null", "[1, 2]", "{a: 1}", "abc", "'5'", "", "1e400", "0x10"]
     choices = valid.split(", ") if kind == "choice" else []
-    return st.sampled_from([str(v) for v in numbers] + weird + choices + [c.upper() for c in choices])
+    return [str(v) for v in numbers] + weird + choices + [c.upper() for c in choices]
 
 
 FIELDS = [
@@ -366,11 +366,17 @@ FIELDS = [
     for key, kind, valid, _ in settings_table(resolve_config("planar-reacher", method))
     if key not in ("task", "method", "data.demos")
 ]
+#: every (field, value) pair there is: a hunt asking for more cases gets these
+SET_CASES = sum(len(_values_around(kind, valid)) for _, _, kind, valid in FIELDS)
 
 
 def test_set_values_and_the_config_schema(fuzz_counts):
     @FUZZ
-    @given(st.sampled_from(FIELDS).flatmap(lambda f: st.tuples(st.just(f), _values_around(f[2], f[3]))))
+    @given(
+        st.sampled_from(FIELDS).flatmap(
+            lambda f: st.tuples(st.just(f), st.sampled_from(_values_around(f[2], f[3])))
+        )
+    )
     def check(case):
         (method, key, _, _), value = case
         expect_result_or_one_line(
@@ -380,7 +386,7 @@ def test_set_values_and_the_config_schema(fuzz_counts):
         )
 
     check()
-    assert fuzz_counts["--set"] >= CASES
+    assert fuzz_counts["--set"] >= min(CASES, SET_CASES)
 
 
 YAML_VALUES = st.recursive(
@@ -624,7 +630,7 @@ def test_sweep_specs(tmp_path, monkeypatch, fuzz_counts):
 
     # the runs' overrides, each a config field at, inside and outside its range (resolving checks them)
     assignments = st.sampled_from(FIELDS).flatmap(
-        lambda f: _values_around(f[2], f[3]).map(lambda value: f"{f[1]}={value}")
+        lambda f: st.sampled_from(_values_around(f[2], f[3])).map(lambda value: f"{f[1]}={value}")
     )
     override_edits = st.tuples(st.sampled_from(list(OVERRIDE_PLACES.values())), assignments)
 

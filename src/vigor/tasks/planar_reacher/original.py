@@ -47,7 +47,11 @@ def import_planar(directory: Path, task: PlanarReacher, source: str) -> Imported
         # Despite the name, raw_demonstrations/promp_weights.npz is the same raw angles.
         trajectories = read_array(folder / "samples.npz", ["C_demo", "N", steps, dof])
         contexts = read_contexts(folder / "contexts.npy", context_dim, len(trajectories))
-        weights = task.promp.fit(trajectories, ridge=1e-6)
+        samples = folder / "samples.npz"
+        with np.errstate(over="ignore", invalid="ignore"):  # angles near the float limit: refused below
+            weights = task.promp.fit(trajectories, ridge=1e-6)
+        if not np.isfinite(weights).all():
+            raise UserError(f"{samples}: angles too large for a ProMP fit (its weights overflow)")
     return ImportedDemonstrations(contexts, trajectories, weights, folder)
 
 
