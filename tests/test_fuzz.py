@@ -32,6 +32,7 @@ import os
 import resource
 import shutil
 import tempfile
+import warnings
 from copy import deepcopy
 from datetime import timedelta
 from pathlib import Path
@@ -99,7 +100,9 @@ def expect_result_or_one_line(call, counter: dict, name: str):
     """Run ``call``: a result, or one ``UserError`` of one line."""
     counter[name] = counter.get(name, 0) + 1
     try:
-        return call()
+        with warnings.catch_warnings():  # a warning before the one line would be noise on the user's screen
+            warnings.simplefilter("error", RuntimeWarning)
+            return call()
     except UserError as error:
         message = str(error)
         assert message and "\n" not in message, message
@@ -288,6 +291,19 @@ def _array_contents(valid: np.ndarray):
         st.sampled_from(SHAPE_CHANGES).map(lambda change: np.asarray(change(valid))),
         st.floats(-1e-6, 1e-6).map(lambda epsilon: valid + epsilon),  # the derived-array checks' tolerances
     )
+
+
+@pytest.mark.parametrize("layout", [PLANAR_PROMP, PANDA_PROMP])
+def test_weights_at_the_float_limit_are_one_line_without_a_warning(original_folders, tmp_path, layout):
+    """A fuzz find: the Panda's rollout of such weights overflowed with a RuntimeWarning before the error."""
+    task_name, source, top, sub, _ = LAYOUTS[layout]
+    folder = tmp_path / top
+    shutil.copytree(original_folders["root"] / top, folder)
+    weights = original_folders["arrays"][layout]["promp_weights.npz"]
+    _write_array(folder / sub / "promp_weights.npz", np.full(weights.shape, np.finfo(float).max), "npz")
+    counts: dict[str, int] = {}
+    task = get_task(task_name)
+    assert expect_result_or_one_line(lambda: import_original(folder, task, source), counts, "weights") is None
 
 
 def test_original_layout_importer(original_folders, fuzz_counts):

@@ -43,7 +43,8 @@ def import_panda(directory: Path, task: PandaReacher, source: str) -> ImportedDe
             f"{contexts_file}: has {len(contexts)} contexts, fewer than the {C} with demonstrations"
         )
     joint_file = folder / "joint.npz"
-    trajectories = task.promp.rollout(weights)
+    with np.errstate(over="ignore", invalid="ignore"):  # weights near the float limit: check_rollout
+        trajectories = task.promp.rollout(weights)  # refuses their overflowing rollout
     check_rollout(trajectories, read_array(joint_file, [C, N, steps, dof]), weights_file, joint_file)
     flat = trajectories.reshape(C * N, steps, dof)
     cartesian_file = folder / "cartesian.npz"

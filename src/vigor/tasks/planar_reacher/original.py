@@ -32,7 +32,8 @@ def import_planar(directory: Path, task: PlanarReacher, source: str) -> Imported
         weights = read_array(weights_file, ["C_demo", "N", task.promp.num_params])
         angles = read_array(angles_file, [len(weights), weights.shape[1], steps, dof + context_dim])
         contexts = read_contexts(folder / "contexts.npy", context_dim, len(weights))
-        trajectories = task.promp.rollout(weights)
+        with np.errstate(over="ignore", invalid="ignore"):  # weights near the float limit: check_rollout
+            trajectories = task.promp.rollout(weights)  # refuses their overflowing rollout
         check_rollout(trajectories, angles[..., :dof], weights_file, angles_file)
         # The angles file repeats each step's context: it pins down which context each demo belongs to,
         # so the contexts file and the demo_context_ids = arange(C_demo) convention are checked too.
