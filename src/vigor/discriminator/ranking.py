@@ -82,6 +82,20 @@ def ranking_loss(returns: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
     return loss.sum(-1) / valid.sum(-1).clamp(min=1)
 
 
+def _epoch_row(
+    p: EarlyStopping, trained: torch.Tensor, train_loss: torch.Tensor, val_loss: torch.Tensor
+) -> dict[str, float]:
+    """What :meth:`RankingRewardEnsemble.fit`'s ``on_epoch`` receives after epoch ``p.epoch`` (means of
+    empty selections are NaN)."""
+    return {
+        "epoch": p.epoch,
+        "active_members": int(trained.sum()),
+        "loss": float(train_loss[trained].mean()),
+        "validation_loss": float(val_loss[trained].mean()),
+        "best_validation_loss": float(p.best_loss[p.has_best].mean()),
+    }
+
+
 def all_pairs_ranking_loss(returns: torch.Tensor, levels: torch.Tensor) -> torch.Tensor:
     """The mean D-REX loss over all ordered non-tie pairs: ``[E, n]`` returns and levels -> ``[E]`` (NaN for
     a member without any such pair)."""
@@ -204,18 +218,10 @@ class RankingRewardEnsemble(MemberEnsemble):
             if counts:
                 val_loss = all_pairs_ranking_loss(self._returns(x_val), l_val)
             p.update(val_loss if counts else None, {"loss": train_loss})
-            if on_epoch is not None:  # (means of empty selections are NaN)
-                on_epoch({
-                    "epoch": p.epoch,
-                    "active_members": int(trained.sum()),
-                    "loss": float(train_loss[trained].mean()),
-                    "validation_loss": float(val_loss[trained].mean()),
-                    "best_validation_loss": float(p.best_loss[p.has_best].mean()),
-                })  # fmt: skip
+            if on_epoch is not None:
+                on_epoch(_epoch_row(p, trained, train_loss, val_loss))
             p.epoch += 1
-            due = (
-                time.monotonic() - last_saved >= checkpoint_every_s or stop_requested()
-            )  # a signal: save now
+            due = time.monotonic() - last_saved >= checkpoint_every_s or stop_requested()  # a signal: now
             if checkpoint is not None and due:
                 checkpoint({"progress": p.state_dict(), "order": order.cpu(), "optimizer": opt.state_dict(),
                             "ensemble": self.state_dict(), "num_samples": N})  # fmt: skip
