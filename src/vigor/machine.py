@@ -56,9 +56,9 @@ def wait_settings(environ: Mapping[str, str]) -> dict[str, str]:
 
     With OpenMP's default (spinning for about 3 ms) two runs of two threads each on two cores took 5x as
     long as two runs of one thread: every idle thread spins on a core another process needs. Sleeping at
-    once costs a single run's small kernels a wake-up each: on the Zen 5 the planar iteration on two
-    threads took 0.65-0.83 s with passive waiting, 0.49-0.56 s with the brief spin, and two such runs
-    side by side took 13-20 % longer with it than with passive waiting (BENCHMARKS.md, "Threads")."""
+    once costs a single run's small kernels a wake-up each: on the Zen 5 the brief spin took a quarter off
+    the planar iteration on two threads (median ratio 0.75 over seven rounds), and two such runs side by
+    side took 16 % longer with it than with passive waiting (median; 6-29 %; BENCHMARKS.md, "Threads")."""
     if WAIT_POLICY_VARIABLE in environ or SPIN_COUNT_VARIABLE in environ:
         return {}
     return {WAIT_POLICY_VARIABLE: "PASSIVE", SPIN_COUNT_VARIABLE: str(SPIN_COUNT)}
