@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from vigor import interrupts, names
-from vigor.errors import NumericalFailure, RunInterrupted, UserError
+from vigor.errors import ONE_LINE_ERRORS, RunInterrupted, UserError, exit_status
 from vigor.progress import BarProgress, PlainProgress
 
 if TYPE_CHECKING:
@@ -58,9 +58,9 @@ def user_errors(command):
     def wrapper(*args, **kwargs):
         try:
             return command(*args, **kwargs)
-        except (UserError, NumericalFailure) as error:  # bad input: 2; values that turned non-finite: 1
+        except ONE_LINE_ERRORS as error:
             print(f"error: {printable(str(error))}", file=sys.stderr)
-            raise typer.Exit(2 if isinstance(error, UserError) else 1) from None
+            raise typer.Exit(exit_status(error)) from None
         except RunInterrupted as stop:
             print(f"stopped: {stop}", file=sys.stderr)
             raise typer.Exit(128 + stop.signal_number) from None
@@ -192,7 +192,7 @@ def _train_with_progress(resolved: Config, run: RunDirectory, resume: bool, max_
     try:
         progress = BarProgress(console, name, unit) if console.is_terminal else PlainProgress(name, unit)
         summary = train_run(resolved, run, resume=resume, progress=progress, max_memory_gib=max_memory)
-    except (UserError, NumericalFailure):
+    except ONE_LINE_ERRORS:
         run.remove_if_unused()
         raise
     finally:

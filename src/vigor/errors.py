@@ -25,6 +25,15 @@ class NumericalFailure(Exception):
     instead, docs/decisions.md.)"""
 
 
+#: the exceptions whose message is all a user needs: one ``error:`` line, no traceback (:func:`exit_status`)
+ONE_LINE_ERRORS = (UserError, NumericalFailure)
+
+
+def exit_status(error: Exception) -> int:
+    """The exit status of one of :data:`ONE_LINE_ERRORS`: 2 for bad input, 1 for non-finite values."""
+    return 2 if isinstance(error, UserError) else 1
+
+
 class RunInterrupted(Exception):
     """A run stopped at a safe point on a signal (SIGTERM, SIGINT): its checkpoint and rows are consistent.
 

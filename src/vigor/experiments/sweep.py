@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vigor.config import MAX_CONFIG_BYTES
-from vigor.errors import NumericalFailure, RunInterrupted, UserError, writing
+from vigor.errors import ONE_LINE_ERRORS, RunInterrupted, UserError, writing
 from vigor.experiments.records import (
     bookkeeping,
     failure_file,
@@ -319,7 +319,7 @@ def attempt_in_process(root: Path, run: SweepRun) -> str:
         return execute(root, run)
     except RunInterrupted:
         raise
-    except (UserError, NumericalFailure) as error:  # their message says it all
+    except ONE_LINE_ERRORS as error:  # their message says it all
         record_failure(root, run, str(error))
         raise
     except Exception as error:  # a crash of the run: record it for `vigor sweep status`, then re-raise

@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
 def _attempt(argv: list[str]) -> int:
     from pathlib import Path
 
-    from vigor.errors import NumericalFailure, RunInterrupted, UserError
+    from vigor.errors import ONE_LINE_ERRORS, RunInterrupted, UserError, exit_status
     from vigor.experiments.spec import load_spec
     from vigor.experiments.sweep import NOTHING_TO_DO, attempt_in_process
     from vigor.runtime import configure_threads
@@ -45,9 +45,9 @@ def _attempt(argv: list[str]) -> int:
         if run_id not in runs:
             raise UserError(f"{spec_path}: has no run {run_id}")
         outcome = attempt_in_process(spec.out, runs[run_id])
-    except (UserError, NumericalFailure) as error:  # bad input: 2; values that turned non-finite: 1
+    except ONE_LINE_ERRORS as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2 if isinstance(error, UserError) else 1
+        return exit_status(error)
     except RunInterrupted as stop:
         print(str(stop), file=sys.stderr)
         return 128 + stop.signal_number
