@@ -49,7 +49,7 @@ def record(path: str, task: str, start: int, fits: int) -> None:
 
 
 def replay(path: str, repeats: int) -> None:
-    recording = torch.load(path, weights_only=False)
+    recording = torch.load(path, map_location="cpu", weights_only=False)  # a recording made with a GPU too
     first = recording["fits"][0]
     T, F = first["expert"].shape[-2:]
     ensemble = DiscriminatorEnsemble(recording["config"], F, T, seed=0, device="cpu")

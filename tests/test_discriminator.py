@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch import nn
 
+from vigor import runtime
 from vigor.discriminator import members as discriminator_members
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.discriminator.dropout import DropoutMasks, MemberSubsetMasks
@@ -419,6 +420,46 @@ def test_member_by_member_float32_reward_is_the_batched_forward(changes) -> None
     with torch.no_grad():
         direct = ensemble.network(x).double().sum(-1).mean(0)
     torch.testing.assert_close(ensemble.reward(x), direct, rtol=2e-6, atol=1e-5)
+
+
+def test_dropout_masks_and_their_state_do_not_depend_on_the_device() -> None:
+    """A GPU network's masks come from the same CPU generator, copied to its device ("meta" stands in for
+    CUDA here: a tensor that is not on the CPU), so a checkpoint's generator state is the same on every
+    device and one written with a GPU resumes on a CPU-only machine."""
+    on_cpu, elsewhere = DropoutMasks(5), DropoutMasks(5)
+    assert on_cpu.get_state() == elsewhere.get_state()
+    last = torch.channels_last
+    cpu_like = torch.empty(3, 8, 1, 6).to(memory_format=last)
+    meta_like = torch.empty(3, 8, 1, 6, device="meta", dtype=torch.bfloat16).to(memory_format=last)
+    cpu_mask, meta_mask = on_cpu.mask(cpu_like, 0.2), elsewhere.mask(meta_like, 0.2)
+    assert meta_mask.device.type == "meta" and meta_mask.dtype == torch.bfloat16
+    assert meta_mask.shape == cpu_like.shape and meta_mask.stride() == cpu_like.stride()
+    assert cpu_mask.stride() == cpu_like.stride()
+    assert on_cpu.get_state() == elsewhere.get_state()  # the same draws, whatever the device
+    with pytest.raises(ValueError, match="dropout-mask generator state"):
+        on_cpu.set_state({"torch": torch.zeros(16, dtype=torch.uint8)})  # what a GPU run used to save
+
+
+def test_exact_cuda_float32_turns_off_tf32_and_the_cudnn_autotuner() -> None:
+    """cuDNN's float32 convolutions default to TF32 and an autotuner; a CUDA ensemble turns both off
+    (process-wide flags, which exist without a GPU too: restored afterwards)."""
+    cudnn = torch.backends.cudnn
+    saved = (cudnn.deterministic, cudnn.benchmark)
+    new_api = hasattr(cudnn, "fp32_precision")
+    precisions = (cudnn.conv.fp32_precision, cudnn.rnn.fp32_precision) if new_api else cudnn.allow_tf32
+    try:
+        runtime.exact_cuda_float32()
+        assert cudnn.deterministic and not cudnn.benchmark
+        if new_api:
+            assert cudnn.conv.fp32_precision == "ieee" and cudnn.rnn.fp32_precision == "ieee"
+        else:
+            assert not cudnn.allow_tf32
+    finally:
+        cudnn.deterministic, cudnn.benchmark = saved
+        if new_api:
+            cudnn.conv.fp32_precision, cudnn.rnn.fp32_precision = precisions
+        else:
+            cudnn.allow_tf32 = precisions
 
 
 def test_numpy_state_of_dropout_masks_survives_weights_only_loading() -> None:

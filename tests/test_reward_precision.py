@@ -131,7 +131,9 @@ def test_the_fused_bfloat16_convolution_runs_only_where_onednn_supports_it(monke
     monkeypatch.setattr(nets, "_GROUPED_BFLOAT16_REWARD", grouped)
     assert nets.fused_conv_supported(torch.bfloat16) is native
     assert nets.fused_conv_supported(torch.float32)
-    ensemble = DiscriminatorEnsemble(DiscriminatorConfig(reward_precision="bfloat16"), 4, 30, seed=1)
+    # on the CPU: the oneDNN calls counted here are the CPU's (a CUDA ensemble runs cuDNN's)
+    config = DiscriminatorConfig(reward_precision="bfloat16")
+    ensemble = DiscriminatorEnsemble(config, 4, 30, seed=1, device="cpu")
     x = torch.randn(64, 30, 4)
     rewards16 = ensemble.reward(x)
     calls_per_layer = 1 if grouped else ensemble.num_members

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from vigor.runtime import native_bfloat16_units
@@ -63,6 +64,8 @@ def test_run_directory_contract_and_same_seed_same_metrics(tmp_path, threads):
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["threads"] == int(threads)
     assert summary["bfloat16_units"] == native_bfloat16_units()
+    # the GPU the discriminators ran on (default_device picks CUDA whenever torch sees it)
+    assert summary["cuda_device"] == (torch.cuda.get_device_name(0) if torch.cuda.is_available() else None)
     assert rows_without_wall_time(tmp_path / "a" / "metrics.csv") == rows_without_wall_time(
         tmp_path / "b" / "metrics.csv"
     )

@@ -161,6 +161,23 @@ def flush_denormals() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
+def exact_cuda_float32() -> None:
+    """Make cuDNN's float32 convolutions IEEE float32 and deterministic, as the CPU's are.
+
+    cuDNN runs float32 convolutions in TF32 (a 10-bit mantissa) by default on Ampere and later GPUs, so a
+    float32 reward would differ from the CPU's at about 1e-3 relative, and its autotuner (benchmark mode)
+    may pick a different, nondeterministic algorithm from one run to the next. These are process-wide
+    flags, set when a CUDA ensemble is built (CUDA's float32 matrix products are IEEE already by default).
+    """
+    cudnn = torch.backends.cudnn
+    if hasattr(cudnn, "fp32_precision"):  # torch >= 2.9; reading the legacy flag after this would raise
+        cudnn.fp32_precision = "ieee"
+    else:
+        cudnn.allow_tf32 = False
+    cudnn.deterministic = True
+    cudnn.benchmark = False
+
+
 def seed_everything(seed: int) -> torch.Generator:
     """Seed torch's global generator (what draws from it: the baselines' network initialisations and
     shuffles, SB3's policies; the discriminators own their generators) and return a generator for the

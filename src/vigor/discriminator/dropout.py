@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import torch
 
@@ -12,29 +10,24 @@ class DropoutMasks:
     """Reproducible element-wise dropout masks from a generator the owner controls.
 
     ``F.dropout`` uses the global RNG, and ``bernoulli_(generator=...)`` is slow on the CPU: 4.0-4.4 ms per
-    mask of a planar training minibatch on the 2-core Zen 3 EPYC (14-15 ns per element). On the CPU the
-    masks therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)``
-    (0.75-0.81 ms there, 5.4x faster; keep probability exact to 2e-10; ``benchmarks/dropout_masks.py``);
-    on CUDA from ``uniform_`` with a CUDA generator.
+    mask of a planar training minibatch on the 2-core Zen 3 EPYC (14-15 ns per element). The masks
+    therefore come from numpy's SFC64 as raw 32-bit integers compared with ``round(keep * 2^32)``
+    (0.75-0.81 ms there, 5.4x faster; keep probability exact to 2e-10; ``benchmarks/dropout_masks.py``),
+    on every device: a mask for a CUDA network is drawn on the CPU and copied over. So the generator's
+    state is the same whatever the device (a checkpoint of a GPU run resumes, evaluates and plots on a
+    CPU-only machine and the other way round), and so are the masks: a CUDA generator's would depend on
+    the GPU's kernel launch geometry, and drawn into a bfloat16 tensor they would round the threshold.
 
     Args:
         seed: seeds the generator.
-        device: where the masks are needed.
     """
 
-    def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
-        self.device = torch.device(device)
-        if self.device.type == "cpu":
-            self._numpy = np.random.Generator(np.random.SFC64(seed))
-        else:
-            self._torch = torch.Generator(device=self.device).manual_seed(seed)
+    def __init__(self, seed: int) -> None:
+        self._numpy = np.random.Generator(np.random.SFC64(seed))
 
     def mask(self, like: torch.Tensor, p: float) -> torch.Tensor:
-        """A float mask shaped and laid out (strides) like ``like``: 0 with probability ``p``, else
-        ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
-        if self.device.type != "cpu":
-            mask = torch.empty_like(like)  # keeps the layout (a mixed-layout product is slow)
-            return mask.uniform_(generator=self._torch).lt_(1.0 - p).mul_(1.0 / (1.0 - p))
+        """A float mask shaped and laid out (strides) like ``like``, on its device: 0 with probability
+        ``p``, else ``1 / (1 - p)`` (``nn.Dropout`` semantics)."""
         n = like.numel()
         threshold = min(round((1.0 - p) * 2**32), 2**32)
         raw = self._numpy.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
@@ -46,31 +39,21 @@ class DropoutMasks:
             mask = mask.as_strided(like.shape, like.stride())
         else:
             mask = mask.view(like.shape)
-        return mask if like.dtype == torch.float32 else mask.to(like.dtype)
+        return mask.to(device=like.device, dtype=like.dtype)
 
     def get_state(self) -> dict:
-        """The generator state, as plain Python values and tensors (loadable with ``weights_only=True``)."""
-        if self.device.type == "cpu":
-            state = self._numpy.bit_generator.state
-            return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
-        return {"torch": self._torch.get_state()}
+        """The generator state, as plain Python values (loadable with ``weights_only=True``)."""
+        state = self._numpy.bit_generator.state
+        return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`; a state saved on another kind of device is ignored with a warning
-        (the run goes on, but its dropout masks differ from the original run's)."""
-        if ("numpy" in state) != (self.device.type == "cpu"):
-            warnings.warn(
-                "dropout-mask generator state is from another device type; not restored",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return
-        if self.device.type == "cpu":
+        """Restore :meth:`get_state` (``ValueError`` when ``state`` is none)."""
+        try:
             numpy_state = state["numpy"]
             words = np.array(numpy_state["state"]["state"], dtype=np.uint64)
             self._numpy.bit_generator.state = {**numpy_state, "state": {"state": words}}
-        else:
-            self._torch.set_state(state["torch"])
+        except (KeyError, TypeError, ValueError, OverflowError) as error:
+            raise ValueError(f"not a dropout-mask generator state: {error}") from error
 
 
 class MemberSubsetMasks:

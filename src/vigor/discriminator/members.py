@@ -30,7 +30,7 @@ from vigor.discriminator.dropout import DropoutMasks, MemberSubsetMasks
 from vigor.discriminator.nets import EnsembleDiscriminator
 from vigor.errors import NumericalFailure, UserError
 from vigor.optim import Adam, EarlyStopping
-from vigor.runtime import native_bfloat16_units
+from vigor.runtime import exact_cuda_float32, native_bfloat16_units
 
 
 # -------------------------------------------------------------------------------------------- helpers
@@ -144,6 +144,8 @@ class MemberEnsemble:
         self.config = dataclasses.replace(config)
         self.num_features, self.num_steps = num_features, num_steps
         self.device = torch.device(device) if device is not None else default_device()
+        if self.device.type == "cuda":
+            exact_cuda_float32()  # float32 means float32 there too, and the same seed the same numbers
         E = config.num_discriminators
         # per-member generators: member e's weights and shuffles depend on (seed, e) only, not on E; the
         # weights are drawn on the CPU so that an ensemble starts from the same weights on every device
@@ -153,7 +155,7 @@ class MemberEnsemble:
         self.num_members = self.network.num_members
         # CPU generators: the permutations are tiny and moved to the device
         self.shuffle_generators = [seeded_generator(seed, 1, e) for e in range(E)]
-        self.dropout_masks = DropoutMasks(derived_seed(seed, 2), self.device)
+        self.dropout_masks = DropoutMasks(derived_seed(seed, 2))
         self._autocast = training_autocast(config, self.device)
         self._bf16_copy: torch.nn.Module | None = None
 

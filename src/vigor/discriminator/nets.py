@@ -80,7 +80,8 @@ def _fused_conv_available() -> bool:
 _FUSED_CONV = _fused_conv_available()
 _FUSED_CONV_BFLOAT16 = _FUSED_CONV and onednn_bfloat16_supported()
 #: the reward pass runs the members' grouped convolutions only in bfloat16 on AMX, where that was measured
-#: fastest; everywhere else member by member (:meth:`EnsembleDiscriminator._member_by_member_mean_logits`)
+#: fastest; everywhere else, a CUDA network too whatever its host CPU, member by member
+#: (:meth:`EnsembleDiscriminator._member_by_member_mean_logits`)
 _GROUPED_BFLOAT16_REWARD = native_bfloat16_units() == "amx"
 
 
@@ -378,7 +379,7 @@ class EnsembleDiscriminator(nn.Module):
             ]
             return torch.cat(chunks) if chunks else descriptors.new_zeros(0, dtype=torch.float64)
         x = self._inputs(descriptors)
-        if x.dtype != torch.bfloat16 or not _GROUPED_BFLOAT16_REWARD:
+        if x.dtype != torch.bfloat16 or not _GROUPED_BFLOAT16_REWARD or x.device.type != "cpu":
             return self._member_by_member_mean_logits(x, chunk_size)
         E, C, k = self.head_weight.shape
         block = self._head_block()

@@ -450,9 +450,9 @@ def build_summary(
     run_length: dict[str, int] | None = None,
     wall_time_s: float | None = None,
 ) -> dict[str, Any]:
-    """The ``summary.json`` content: run identity, how long it ran and its wall time with the torch threads
-    and the CPU's instruction set it ran on (when given: a re-evaluation has none of these), each split,
-    and the experts.
+    """The ``summary.json`` content: run identity, how long it ran and its wall time with the torch threads,
+    the CPU's instruction set and the GPU it ran on (when given: a re-evaluation has none of these), each
+    split, and the experts.
 
     Args:
         run_length: ``{"iterations": rows of metrics.csv}``, and for a method that counts its progress
@@ -466,6 +466,8 @@ def build_summary(
         summary["threads"] = torch.get_num_threads()
         summary["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
         summary["bfloat16_units"] = native_bfloat16_units()  # which the ``auto`` precisions follow
+        # the discriminators run on the GPU whenever torch sees one (vigor.discriminator.members)
+        summary["cuda_device"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     for split, evaluation in splits.items():
         summary[split] = split_summary(task, evaluation)
     summary["expert"] = evaluate_expert(task, data.expert_trajectories, data.train_contexts)
