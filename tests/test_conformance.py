@@ -5,8 +5,10 @@ tests; and that each check catches the breach it names."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import sys
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import pytest
@@ -14,9 +16,13 @@ import torch
 from extension.one_link_reacher import SPEC as ONE_LINK
 from extension.random_method import RandomSearch
 
+import vigor.methods as methods_registry
 from vigor import names
-from vigor.methods import METHODS
-from vigor.settings import PolicyConfig
+from vigor.errors import UserError
+from vigor.methods import METHODS, register_method, unregister_method
+from vigor.runner import train
+from vigor.runs import RunDirectory
+from vigor.settings import PolicyConfig, method_names, read_run_config, resolve_config
 from vigor.tasks import TASKS, register_task, unregister_task
 from vigor.testing import QUICK_VIGOR, ConformanceError, check_method, check_task
 
@@ -84,16 +90,104 @@ def test_a_task_from_an_installed_entry_point_conforms_and_trains_from_the_comma
     assert (tmp_path / "run" / "summary.json").is_file()
 
 
+def test_a_registered_method_resolves_trains_and_resumes(tmp_path):
+    """register_method makes a method of one's own known to config resolution (its sections and defaults),
+    to the registry and so to runner.train and a run directory's resume; unregistering forgets it."""
+    register_method(RandomSearch)
+    try:
+        assert METHODS["random"] is RandomSearch and "random" in method_names()
+        config = resolve_config("planar-reacher", "random", overrides=["random.step_size=0.3"])
+        assert config.iterations == 20 and config.section("random").step_size == 0.3
+        assert config.policy.num_components == PolicyConfig().num_components
+        with pytest.raises(UserError, match=r"random\.step_size"):  # its section's ranges are checked
+            resolve_config("planar-reacher", "random", overrides=["random.step_size=-1"])
+        run = RunDirectory(tmp_path / "run")
+        quick = resolve_config(
+            "planar-reacher", "random", overrides=["evaluation.samples_per_component=4"], iterations=2
+        )
+        run.write_config(quick)
+        summary = train(quick, run)
+        assert summary["iterations"] == 2 and summary["method"] == "random"
+        assert read_run_config(run) == quick  # what --resume reads back
+        with pytest.raises(ValueError, match="already registered"):
+            register_method(type("Other", (RandomSearch,), {}))
+        register_method(RandomSearch)  # the same class again is fine
+    finally:
+        unregister_method("random")
+    assert "random" not in METHODS and "random" not in method_names()
+    with pytest.raises(UserError, match="--method 'random': choose from"):
+        resolve_config("planar-reacher", "random")
+
+
+@pytest.mark.parametrize(
+    ("attributes", "error", "problem"),
+    [
+        ({"name": "vigor"}, ValueError, "built-in method's name"),
+        ({"name": ""}, TypeError, "declares no name"),
+        ({"sections": {"data": PolicyConfig}}, TypeError, "'data' cannot name a config section"),
+        ({"sections": {"policy": dict}}, TypeError, "section 'policy' must be a dataclass"),
+        ({"defaults": [("iterations", 3)]}, TypeError, "defaults must be a mapping"),
+    ],
+)
+def test_register_method_refuses_what_cannot_be_a_method(attributes, error, problem):
+    with pytest.raises(error, match=problem):
+        register_method(type("Broken", (RandomSearch,), attributes))
+    assert "Broken" not in METHODS
+    with pytest.raises(TypeError, match="expects a vigor.methods.Method subclass"):
+        register_method(PolicyConfig)
+
+
+def test_an_entry_point_must_name_its_own_method():
+    entry = EntryPoint("other", "extension.random_method:RandomSearch", names.METHOD_ENTRY_POINTS)
+    with pytest.raises(ValueError, match="names the method 'random', not 'other'"):
+        methods_registry._installed_method(entry)
+    entry = EntryPoint("policy", "vigor.settings:PolicyConfig", names.METHOD_ENTRY_POINTS)
+    with pytest.raises(TypeError, match="expects a vigor.methods.Method subclass"):
+        methods_registry._installed_method(entry)
+
+
+def test_a_method_from_an_installed_entry_point_runs_from_the_command_line_and_in_a_sweep(tmp_path):
+    """An installed package's ``vigor.methods`` entry point makes the method known to ``vigor settings``,
+    ``vigor train`` and a sweep, whose workers are processes of their own, without registering it in code."""
+    site = tmp_path / "site"
+    info = site / "random_package-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: random-package\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(
+        f"[{names.METHOD_ENTRY_POINTS}]\nrandom = extension.random_method:RandomSearch\n"
+    )
+    tests = Path(__file__).parent
+    env = {"PYTHONPATH": f"{site}:{tests}", "OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+
+    def vigor(*args: str) -> subprocess.CompletedProcess:
+        command = [sys.executable, "-m", "vigor", *args]
+        return subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+
+    result = vigor("settings", "planar-reacher", "--method", "random")
+    assert result.returncode == 0 and "random.step_size" in result.stdout, result.stderr[-3000:]
+    quick = ["--set", "evaluation.samples_per_component=4"]
+    result = vigor("train", "planar-reacher", "--method", "random", "--iterations", "2", *quick, "--out", "r")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["iterations"] == 2
+    spec = tmp_path / "random.yaml"
+    spec.write_text(
+        "name: random-sweep\ngrids:\n  - tasks: [planar-reacher]\n    methods: [random]\n    seeds: [0]\n"
+        "    set: [iterations=2, evaluation.samples_per_component=4]\n"
+    )
+    result = vigor("sweep", str(spec), "--jobs", "1", "--out", "sweep")
+    assert result.returncode == 0, result.stderr[-3000:]
+    result = vigor("sweep", "status", str(spec), "--out", "sweep")
+    assert result.returncode == 0 and "done" in result.stdout, result.stdout + result.stderr[-3000:]
+
+
 @pytest.mark.parametrize("name", names.METHODS)
 def test_every_method_conforms(name, tmp_path):
     assert "resume" in check_method(METHODS[name], overrides=QUICK[name], workdir=tmp_path)
 
 
 def test_a_method_of_ones_own_conforms(tmp_path):
-    checks = check_method(
-        RandomSearch, sections={"policy": PolicyConfig}, overrides=["evaluation.samples_per_component=8"],
-        workdir=tmp_path,
-    )  # fmt: skip
+    """Unregistered: check_method takes the sections and defaults its class declares."""
+    checks = check_method(RandomSearch, overrides=["evaluation.samples_per_component=8"], workdir=tmp_path)
     assert checks == ("contract", "weights_only state", "policies", "state layout", "resume", "evaluation")
 
 
@@ -133,10 +227,7 @@ class GrowsItsState(RandomSearch):
 )
 def test_check_method_names_the_breach(cls, problem, tmp_path):
     with pytest.raises(ConformanceError) as error:
-        check_method(
-            cls, sections={"policy": PolicyConfig}, overrides=["evaluation.samples_per_component=4"],
-            workdir=tmp_path,
-        )  # fmt: skip
+        check_method(cls, overrides=["evaluation.samples_per_component=4"], workdir=tmp_path)
     assert problem in str(error.value) and "\n" not in str(error.value), error.value
 
 

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 # importing them (vigor.names), and the installed packages' tasks without looking them up (importlib.metadata
 # would add about 0.05 s, BENCHMARKS.md); an unknown task's error lists them.
 TASK_NAMES = ", ".join(names.BUILTIN_TASKS) + " or an installed task"
-METHOD_NAMES = "|".join(names.METHODS)
+METHOD_NAMES = "|".join(names.METHODS) + " or an installed method"
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, import and inspect demonstration datasets.")

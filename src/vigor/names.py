@@ -20,6 +20,9 @@ BUILTIN_TASKS: tuple[str, ...] = PAPER_TASKS
 METHODS: tuple[str, ...] = ("vigor", "drex", "bc-t", "bcgmm-t", "bc-s", "bcgmm-s", "gail")
 #: The entry-point group of the tasks of installed packages; an entry point's name is its task's name.
 TASK_ENTRY_POINTS = "vigor.tasks"
+#: The entry-point group of the methods of installed packages: an entry point's name is its method's name,
+#: its object the method's class (a :class:`vigor.methods.Method` subclass).
+METHOD_ENTRY_POINTS = "vigor.methods"
 #: The colour of a method without its own (and of the ablations in Figures 12-15).
 GREY = "#8c8c8c"
 

@@ -23,11 +23,15 @@ Example::
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
+from vigor import names
 from vigor.config import Config, Range, Section, build_config, check_sections, parse_set, read_yaml
 from vigor.discriminator.config import DiscriminatorConfig
 from vigor.errors import UserError
@@ -170,10 +174,62 @@ METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
 }  # fmt: skip
 
 
+#: The keys of a config outside the method's sections, which no section may take as its name.
+_RESERVED_KEYS = frozenset(f.name for f in dataclasses.fields(Config)) | {"vigor_version"}
+
+
+def declare_method(
+    name: str, sections: Mapping[str, type], defaults: Mapping[str, Any] | None = None
+) -> None:
+    """Make a method from outside this package known to config resolution: its config ``sections``
+    (name -> a :class:`vigor.config.Section` dataclass) and ``defaults`` (what it changes from the
+    sections' defaults, as :data:`METHOD_DEFAULTS`). :func:`vigor.methods.register_method` and an
+    installed method's entry point call it; ``TypeError`` for sections that cannot be a config's."""
+    if not isinstance(sections, Mapping):
+        raise TypeError(f"method {name!r}: sections must be a mapping of names to dataclasses")
+    for section, cls in sections.items():
+        if not isinstance(section, str) or not section.isidentifier() or section in _RESERVED_KEYS:
+            raise TypeError(f"method {name!r}: {section!r} cannot name a config section")
+        if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+            raise TypeError(f"method {name!r}: section {section!r} must be a dataclass, got {cls!r}")
+    if defaults is not None and not isinstance(defaults, Mapping):
+        raise TypeError(f"method {name!r}: defaults must be a mapping of config keys to values")
+    METHOD_SECTIONS[name] = dict(sections)
+    METHOD_DEFAULTS.pop(name, None)
+    if defaults:
+        METHOD_DEFAULTS[name] = copy.deepcopy(dict(defaults))
+
+
+def forget_method(name: str) -> None:
+    """Undo :func:`declare_method` (``vigor.methods.unregister_method``); the built-in methods stay."""
+    if name not in names.METHODS:
+        METHOD_SECTIONS.pop(name, None)
+        METHOD_DEFAULTS.pop(name, None)
+
+
+def method_entry_point(name: str) -> EntryPoint | None:
+    """The installed packages' entry point of the method ``name`` (:data:`vigor.names.METHOD_ENTRY_POINTS`),
+    or None."""
+    return next((e for e in entry_points(group=names.METHOD_ENTRY_POINTS) if e.name == name), None)
+
+
+def method_names() -> tuple[str, ...]:
+    """Every method known by name, none imported: the built-in ones, the declared ones, the installed
+    packages' entry points."""
+    installed = (entry.name for entry in entry_points(group=names.METHOD_ENTRY_POINTS))
+    return tuple(dict.fromkeys((*names.METHODS, *METHOD_SECTIONS, *installed)))
+
+
 def method_sections(method: str) -> dict[str, type]:
-    """The config sections of ``method`` (``UserError`` naming the known methods when unknown)."""
+    """The config sections of ``method`` (``UserError`` naming the known methods when unknown). An
+    installed method's class is imported here, the first time, for the ``sections`` and ``defaults`` it
+    declares (:class:`vigor.methods.Method`)."""
     if method not in METHOD_SECTIONS:
-        raise UserError(f"--method {method!r}: choose from {sorted(METHOD_SECTIONS)}")
+        entry = method_entry_point(method)
+        if entry is None:
+            raise UserError(f"--method {method!r}: choose from {sorted(method_names())}")
+        cls = entry.load()
+        declare_method(method, getattr(cls, "sections", {}), getattr(cls, "defaults", None))
     return METHOD_SECTIONS[method]
 
 
@@ -398,6 +454,6 @@ __all__ = [
     "BUILTIN_TASK_FACTS", "DATA_LAYOUT", "METHOD_DEFAULTS", "METHOD_SECTIONS", "ActionChoice",
     "DiscriminatorConfig", "DrexConfig", "EnvConfig", "GailConfig", "PolicyConfig", "StateBCConfig",
     "TaskFacts", "TrajectoryBCConfig", "check_config", "check_env_options", "check_surrogate_samples",
-    "method_sections", "packaged_config", "packaged_layers", "read_run_config", "resolve_config",
-    "task_facts",
+    "declare_method", "forget_method", "method_entry_point", "method_names", "method_sections",
+    "packaged_config", "packaged_layers", "read_run_config", "resolve_config", "task_facts",
 ]  # fmt: skip

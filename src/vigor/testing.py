@@ -18,6 +18,7 @@ parameters.
 
 from __future__ import annotations
 
+import copy
 import inspect
 import io
 import json
@@ -306,8 +307,9 @@ def check_method(
     run (every row of ``metrics.csv`` and the summary, wall times aside), and the last checkpoint
     evaluates to the summary's numbers (``vigor evaluate``).
 
-    ``sections``: the config sections of a method that :data:`vigor.settings.METHOD_SECTIONS` does not
-    know (default: its entry there, else none).
+    ``sections``: the method's config sections (default: its entry of
+    :data:`vigor.settings.METHOD_SECTIONS` when it is built in, registered or installed, else its class's
+    ``sections``, with its ``defaults``).
     """
     _require(
         inspect.isclass(cls) and issubclass(cls, Method),
@@ -317,8 +319,11 @@ def check_method(
     _require(isinstance(name, str) and name != "", f"{cls.__name__}: declares no name (a class attribute)")
     missing = sorted(getattr(cls, "__abstractmethods__", ()))
     _require(not missing, f"{name}: implements no {', '.join(missing)} (vigor.methods.driver.Method)")
-    sections = METHOD_SECTIONS.get(name, {}) if sections is None else sections
-    config = _config(task, name, sections, overrides, iterations=iterations)
+    declared = name in METHOD_SECTIONS
+    if sections is None:
+        sections = METHOD_SECTIONS[name] if declared else dict(cls.sections)
+    own_defaults = [] if declared else [(copy.deepcopy(dict(cls.defaults)), f"{name}'s defaults")]
+    config = _config(task, name, sections, overrides, own_defaults, iterations=iterations)
     task_, data = prepare(config)
     method = cls(config, task_, data)
     method.setup()
@@ -379,9 +384,14 @@ def _check_policies(name: str, method: Method, num_contexts: int, num_params: in
 
 # ------------------------------------------------------------------------------------------ shared
 def _config(
-    task: str, method: str, sections: dict[str, type], overrides: Sequence[str], **flags: Any
+    task: str,
+    method: str,
+    sections: dict[str, type],
+    overrides: Sequence[str],
+    first: Sequence[tuple[dict[str, Any], str]] = (),
+    **flags: Any,
 ) -> Config:
-    layers = packaged_layers(task, method)
+    layers = [*first, *packaged_layers(task, method)]
     layers.append((parse_set(list(overrides)), "--set"))
     layers.append((flags, "check"))
     config = build_config(task, method, sections, layers)

@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 from vigor import names
 from vigor.config import parse_set, quote, read_yaml
 from vigor.errors import UserError
-from vigor.settings import resolve_config
+from vigor.settings import method_names, resolve_config
 
 if TYPE_CHECKING:
     from vigor.config import Config
@@ -319,7 +319,7 @@ def parse_grid(grid: Any, where: str, base: Path, common: Sequence[str], check_n
     )
     if check_names:  # resolving checks them against the registries, which hold the tasks themselves
         _known(tasks, _task_names(), f"{where}: tasks", "task")
-        _known(methods, names.METHODS, f"{where}: methods", "method")
+        _known(methods, method_names(), f"{where}: methods", "method")
     overrides = (*common, *_overrides(grid.get("set", []), f"{where}: set"))
     variants = grid.get("variants", {"default": []})
     if not isinstance(variants, dict) or not variants:

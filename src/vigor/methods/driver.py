@@ -27,7 +27,7 @@ from __future__ import annotations
 import signal
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any, ClassVar
 
@@ -91,12 +91,18 @@ class Method(ABC):
             before the run starts.
         component_means: whether the default :meth:`evaluate` also rolls out every component's mean
             weights (the ``*_mean_weights`` variant beside the sampled headline).
+        sections: a method from outside this package: its config sections, name -> a ``Section``
+            dataclass (``config.section(name)``), besides ``data``, ``evaluation`` and ``training``
+            (the built-in ones declare theirs in :data:`vigor.settings.METHOD_SECTIONS`, read without
+            torch); ``defaults``: what it changes from their defaults (``METHOD_DEFAULTS`` there).
     """
 
     name: ClassVar[str]
     progress_unit: ClassVar[str] = "iterations"
     tables: ClassVar[tuple[str, ...]] = ()
     component_means: ClassVar[bool] = False
+    sections: ClassVar[Mapping[str, type]] = {}
+    defaults: ClassVar[Mapping[str, Any]] = {}
 
     def __init__(self, config: Config, task: Task, data: ExperimentData) -> None:
         self.config, self.task, self.data = config, task, data
