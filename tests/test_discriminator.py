@@ -220,6 +220,60 @@ def test_the_held_out_experts_are_a_fixed_random_draw_across_contexts() -> None:
     assert frozenset({27, 28, 29}) not in draws
 
 
+@pytest.mark.parametrize("loss", ["stepwise", "trajectory"])
+def test_the_losses_are_the_papers_bce_per_step_and_per_trajectory(loss: str) -> None:
+    """Eq. 3's stepwise BCE (every step of a trajectory carries its label) and the trajectory BCE of the
+    summed logits, with weights normalised per minibatch, against the formulas written out in float64."""
+    g = torch.Generator().manual_seed(4)
+    logits = torch.randn(2, 3, 4, generator=g, dtype=torch.float64)
+    labels = torch.tensor([[1.0, 0.0, 1.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    weights = torch.rand(2, 3, generator=g, dtype=torch.float64) + 0.5
+    w = weights / weights.mean(dim=1, keepdim=True)
+
+    def bce(z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return -(y * torch.log(torch.sigmoid(z)) + (1 - y) * torch.log(1 - torch.sigmoid(z)))
+
+    if loss == "stepwise":
+        expected = (bce(logits, labels.unsqueeze(-1)) * w.unsqueeze(-1)).mean(dim=(1, 2))
+    else:
+        expected = (bce(logits.sum(-1), labels) * w).mean(dim=1)
+    ensemble = _cpu(_config(num_discriminators=2, loss=loss))
+    torch.testing.assert_close(ensemble._loss(logits, labels, weights), expected, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("architecture", "per_member"),
+    [
+        # 5 input channels (4 features and the time), 32 channels, kernel 5, 2 layers; the CNN's head has
+        # the layers' kernel, the MLP's and the LSTM's one step
+        ("cnn", (5 * 32 * 5 + 32) + (32 * 32 * 5 + 32) + (32 * 5 + 1)),  # 6,145
+        ("mlp", (5 * 32 + 32) + (32 * 32 + 32) + (32 + 1)),  # 1,281
+        ("lstm", (5 * 32 + 32) + (2 * 4 * 32 * 32 + 2 * 4 * 32) + (32 + 1)),  # encoder, LSTM cell, head
+    ],
+)
+def test_the_configured_architecture_is_the_network_built(architecture: str, per_member: int) -> None:
+    ensemble = DiscriminatorEnsemble(DiscriminatorConfig(architecture=architecture), 4, 30, 0, device="cpu")
+    assert ensemble.network.architecture == architecture
+    assert ensemble.network.parameters_per_member() == per_member
+    assert sum(p.numel() for p in ensemble.network.parameters()) == 5 * per_member
+
+
+def test_dropout_masks_apply_in_training_mode_only() -> None:
+    """Two training-mode passes draw two masks (so two outputs) and advance the generator; eval mode and
+    ``dropout=0`` draw none."""
+    x = torch.randn(6, 30, 4, generator=torch.Generator().manual_seed(2))
+    network = EnsembleDiscriminator(2, 4, dropout=0.2, generators=_generators(2))
+    masks = DropoutMasks(1)
+    network.train()
+    first, second = network(x, masks), network(x, masks)
+    assert not torch.equal(first, second) and masks.get_state() != DropoutMasks(1).get_state()
+    network.eval()
+    drawn = masks.get_state()
+    assert torch.equal(network(x, masks), network(x, masks)) and masks.get_state() == drawn
+    undropped = EnsembleDiscriminator(2, 4, dropout=0.0, generators=_generators(2)).train()
+    assert torch.equal(undropped(x, masks), undropped(x, masks)) and masks.get_state() == drawn
+
+
 def test_training_separates_an_easy_problem_with_both_losses() -> None:
     for loss in ("stepwise", "trajectory"):
         ensemble = _cpu(_config(num_discriminators=2, loss=loss, learning_rate=3e-3))
@@ -302,6 +356,7 @@ def test_a_subset_of_members_computes_what_the_whole_ensemble_computes(
         assert torch.equal(b[others], b0[others]), name
     # the masks were cut from the whole ensemble's, so both generators drew the same numbers
     assert whole_masks.get_state() == part_masks.get_state()
+    assert whole_masks.get_state() != DropoutMasks(7).get_state()  # masks were drawn: dropout ran
 
 
 def test_subset_masks_are_the_whole_ensembles_masks_of_those_members() -> None:

@@ -68,6 +68,24 @@ def test_bfloat16_training_learns_what_float32_learns() -> None:
     for r in rewards.values():
         assert r[:50].mean() > r[100:].mean()
     assert torch.corrcoef(torch.stack(list(rewards.values())))[0, 1] > 0.95
+    assert not torch.equal(*rewards.values())  # but they are not the float32 run itself
+
+
+@pytest.mark.parametrize(("precision", "dtype"), [("bfloat16", torch.bfloat16), ("float32", torch.float32)])
+def test_the_training_forward_pass_runs_in_the_training_precision(precision, dtype) -> None:
+    """bfloat16 training is autocast: the convolutions of every training minibatch compute in bfloat16
+    (the losses, weights and moments stay float32, above)."""
+    if precision == "bfloat16" and not torch.backends.mkldnn.is_available():
+        pytest.skip("bfloat16 convolutions need oneDNN")
+    ensemble, seen = _ensemble(precision), []
+
+    def record(module, inputs, output):
+        if module.training:  # a minibatch (validation runs in eval mode, there the fused float32 call)
+            seen.append(output.dtype)
+
+    ensemble.network.body.register_forward_hook(record)
+    ensemble.fit(*_data(0))
+    assert seen and set(seen) == {dtype}
 
 
 def test_training_precision_is_reproducible() -> None:
