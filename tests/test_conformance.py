@@ -125,7 +125,7 @@ def test_a_registered_method_resolves_trains_and_resumes(tmp_path):
         ({"name": "vigor"}, ValueError, "built-in method's name"),
         ({"name": ""}, TypeError, "declares no name"),
         ({"sections": {"data": PolicyConfig}}, TypeError, "'data' cannot name a config section"),
-        ({"sections": {"policy": dict}}, TypeError, "section 'policy' must be a dataclass"),
+        ({"sections": {"policy": dict}}, TypeError, "section 'policy' must be a vigor.config.Section"),
         ({"defaults": [("iterations", 3)]}, TypeError, "defaults must be a mapping"),
     ],
 )

@@ -184,14 +184,19 @@ def declare_method(
     """Make a method from outside this package known to config resolution: its config ``sections``
     (name -> a :class:`vigor.config.Section` dataclass) and ``defaults`` (what it changes from the
     sections' defaults, as :data:`METHOD_DEFAULTS`). :func:`vigor.methods.register_method` and an
-    installed method's entry point call it; ``TypeError`` for sections that cannot be a config's."""
+    installed method's entry point call it; ``TypeError`` for sections that cannot be a config's,
+    ``ValueError`` for a built-in method's name."""
+    if name in names.METHODS:
+        raise ValueError(f"{name!r} is a built-in method's name")
     if not isinstance(sections, Mapping):
         raise TypeError(f"method {name!r}: sections must be a mapping of names to dataclasses")
     for section, cls in sections.items():
         if not isinstance(section, str) or not section.isidentifier() or section in _RESERVED_KEYS:
             raise TypeError(f"method {name!r}: {section!r} cannot name a config section")
-        if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
-            raise TypeError(f"method {name!r}: section {section!r} must be a dataclass, got {cls!r}")
+        if not (isinstance(cls, type) and issubclass(cls, Section) and dataclasses.is_dataclass(cls)):
+            raise TypeError(
+                f"method {name!r}: section {section!r} must be a vigor.config.Section dataclass, got {cls!r}"
+            )
     if defaults is not None and not isinstance(defaults, Mapping):
         raise TypeError(f"method {name!r}: defaults must be a mapping of config keys to values")
     METHOD_SECTIONS[name] = dict(sections)

@@ -70,11 +70,11 @@ class _Methods(Mapping[str, type[Method]]):
 
     def __init__(self) -> None:
         self._classes: dict[str, type[Method]] = {}
-        self.registered: dict[str, type[Method]] = {}
+        self._registered: dict[str, type[Method]] = {}
 
     def __getitem__(self, name: str) -> type[Method]:
-        if name in self.registered:
-            return self.registered[name]
+        if name in self._registered:
+            return self._registered[name]
         if name not in self._classes:
             if name in names.METHODS:
                 self._classes[name] = _import_method(name)
@@ -86,12 +86,12 @@ class _Methods(Mapping[str, type[Method]]):
 
     def __contains__(self, name: object) -> bool:
         return isinstance(name, str) and (
-            name in names.METHODS or name in self.registered or method_entry_point(name) is not None
+            name in names.METHODS or name in self._registered or method_entry_point(name) is not None
         )
 
     def _names(self) -> tuple[str, ...]:
         installed = (entry.name for entry in entry_points(group=names.METHOD_ENTRY_POINTS))
-        return tuple(dict.fromkeys((*names.METHODS, *installed, *self.registered)))
+        return tuple(dict.fromkeys((*names.METHODS, *installed, *self._registered)))
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._names())
@@ -118,15 +118,15 @@ def register_method(cls: type[Method], replace: bool = False) -> None:
         raise TypeError(f"{cls.__name__}: declares no name (a class attribute)")
     if name in names.METHODS:
         raise ValueError(f"{name!r} is a built-in method's name")
-    if name in _REGISTRY.registered and not replace and _REGISTRY.registered[name] is not cls:
+    if name in _REGISTRY._registered and not replace and _REGISTRY._registered[name] is not cls:
         raise ValueError(f"a method named {name!r} is already registered")
     declare_method(name, cls.sections, cls.defaults)
-    _REGISTRY.registered[name] = cls
+    _REGISTRY._registered[name] = cls
 
 
 def unregister_method(name: str) -> None:
     """Forget the registered method ``name`` (tests of user methods clean up with it)."""
-    if _REGISTRY.registered.pop(name, None) is not None:
+    if _REGISTRY._registered.pop(name, None) is not None:
         forget_method(name)
 
 
