@@ -83,7 +83,8 @@ def test_paper_hyperparameters_are_the_defaults(task: str) -> None:
         ("evaluation.every=0", "must be in [1, inf)"),
         ("policy.samples_per_component=10", "quadratic surrogate"),
         ("method=drex", "cannot change the run's method"),
-        ("drex.noise_levels=3", "unknown config key 'drex'"),
+        ("drex.noise_levels=3", "unknown config key 'drex' (the keys: data, descriptor, discriminator,"),
+        ("policy.samples=3", "unknown config key 'policy.samples' (the keys of policy: init_covariance,"),
     ],
 )
 def test_bad_settings_are_refused_when_the_config_is_resolved(override: str, message: str) -> None:

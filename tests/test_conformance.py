@@ -217,10 +217,16 @@ class GrowsItsState(RandomSearch):
         return {**super().state_dict(), "seen": getattr(self, "seen", torch.zeros(0))}
 
 
+class HandsOutFloat32(RandomSearch):
+    def policies(self):
+        return type(self.mixtures)(self.mixtures.means.float(), self.mixtures.chols.float())
+
+
 @pytest.mark.parametrize(
     ("cls", "problem"),
     [
         (ForgetsTheGenerator, "resumed after its first iteration, iteration 1 has step_size="),
+        (HandsOutFloat32, "policies() holds ['torch.float32'] tensors; the mixtures are float64"),
         (PicklesAnObject, "weights_only loader refuses"),
         (GrowsItsState, "seen is torch.float32 [2], this run's is torch.float32 [0]"),
     ],

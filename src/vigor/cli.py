@@ -151,10 +151,8 @@ def train(
             absolute = str(Path(resolved.data.demos).expanduser().absolute())
             apply_overrides(resolved, {"data": {"demos": absolute}}, "--demos")
         if packaged_config(task, method) is None:
-            console.print(
-                f"note: {task} ships no config for {method}; the method's defaults apply (the Planar "
-                "Reacher's paper values)"
-            )
+            paper = " (the Planar Reacher's paper values)" if method in names.METHODS else ""
+            console.print(f"note: {task} ships no config for {method}; the method's defaults apply{paper}")
         if out is None:
             out = Path("runs") / f"{task}-{method}-seed{resolved.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         run = RunDirectory(out)

@@ -244,7 +244,9 @@ def apply_overrides(section: Any, values: dict[str, Any], source: str, prefix: s
     for key, value in values.items():
         name = f"{prefix}{key}"
         if not isinstance(key, str) or key == "sections" or (key not in hints and key not in sections):
-            raise UserError(f"{source}: unknown config key {quote(name)}")
+            known = ", ".join(sorted((set(hints) | set(sections)) - {"sections"}))
+            where = f"the keys of {prefix[:-1]}" if prefix else "the keys"
+            raise UserError(f"{source}: unknown config key {quote(name)} ({where}: {known})")
         current = sections[key] if key in sections else getattr(section, key)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):

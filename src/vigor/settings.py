@@ -192,7 +192,10 @@ def declare_method(
         raise TypeError(f"method {name!r}: sections must be a mapping of names to dataclasses")
     for section, cls in sections.items():
         if not isinstance(section, str) or not section.isidentifier() or section in _RESERVED_KEYS:
-            raise TypeError(f"method {name!r}: {section!r} cannot name a config section")
+            raise TypeError(
+                f"method {name!r}: {section!r} cannot name a config section (a Python identifier, "
+                f"letters, digits and underscores, and none of {sorted(_RESERVED_KEYS)})"
+            )
         if not (isinstance(cls, type) and issubclass(cls, Section) and dataclasses.is_dataclass(cls)):
             raise TypeError(
                 f"method {name!r}: section {section!r} must be a vigor.config.Section dataclass, got {cls!r}"

@@ -380,6 +380,11 @@ def _check_policies(name: str, method: Method, num_contexts: int, num_params: in
         f"{name}: policies() has means {list(policies.means.shape)}, not [{num_contexts}, K, {num_params}] "
         "(one mixture per context, the train contexts first)",
     )
+    dtypes = {policies.means.dtype, policies.chols.dtype}
+    _require(
+        dtypes == {torch.float64},
+        f"{name}: policies() holds {sorted(map(str, dtypes))} tensors; the mixtures are float64",
+    )
 
 
 # ------------------------------------------------------------------------------------------ shared
