@@ -339,3 +339,18 @@ def test_bad_batch_size_is_a_user_error(tmp_path):
     )
     assert result.exit_code == 2
     assert "bc.batch_size=31" in result.output
+
+
+def test_the_policies_are_the_networks_gaussians():
+    """The mixtures handed to evaluation have the network's means and its standard deviations (std 2,
+    set here: covariance 4 on the diagonal, none off it)."""
+    trainer = _trainer()
+    with torch.no_grad():
+        trainer.net.log_std.fill_(math.log(2.0))
+    contexts = torch.as_tensor(_bimodal_data()[0][:3], dtype=torch.float32)
+    mixtures = trainer.policies(contexts)
+    K, D = trainer.net.log_std.shape
+    means = trainer.net.distribution(contexts)[0]
+    torch.testing.assert_close(mixtures.means, means.double())
+    expected = 4.0 * torch.eye(D, dtype=torch.float64).expand(3, K, D, D)
+    torch.testing.assert_close(mixtures.covariances, expected)

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.special
 import scipy.stats
 import sklearn.mixture
 import torch
@@ -37,8 +38,10 @@ from vigor.methods.drex import (
     noise_ranked_samples,
     ranked_descriptors,
 )
+from vigor.policy.gmm import GaussianMixtures
 from vigor.runner import resolve_config
 from vigor.runs import RunDirectory
+from vigor.runtime import PhaseTimer
 from vigor.tasks import get_task
 
 torch.set_num_threads(1)
@@ -365,3 +368,28 @@ def test_settings_the_ranking_cannot_learn_from_are_refused_when_resolved(settin
 
 def test_ranking_quality_of_constant_predictions() -> None:
     assert math.isnan(ranking_quality(np.ones(3), np.zeros(3))["spearman"])
+
+
+@pytest.mark.parametrize("alpha", [1.0, 100.0])
+def test_the_policy_step_scores_alpha_times_the_learned_return_minus_the_mixtures_log_density(alpha):
+    """EM+D-REX's score of a sample is ``alpha * R(O(w)) - log q(w)``, ``q`` the context's whole mixture
+    (uniform weights): against scipy's densities, with a stand-in for the ranking networks' return."""
+    C, K, S, D = 2, 3, 4, 3
+    g = torch.Generator().manual_seed(8)
+    means = torch.randn(C, K, D, generator=g, dtype=torch.float64)
+    chols = torch.linalg.cholesky(torch.eye(D, dtype=torch.float64) * 0.5 + 0.1).expand(C, K, D, D).clone()
+    policies = GaussianMixtures(means, chols)
+    samples = policies.sample_per_component(S, g)
+    descriptors = torch.randn(C * K * S, 5, 2, generator=g)
+    returns = descriptors[:, 0, 0].double()
+    stand_in = type("Returns", (), {"reward": staticmethod(lambda d: d[:, 0, 0].double())})()
+    rewards, _ = drex.ranking_score(policies, stand_in, alpha, PhaseTimer())(samples, descriptors)
+    flat = samples.reshape(C, K * S, D).numpy()
+    covariance = (chols[0, 0] @ chols[0, 0].T).numpy()
+
+    def log_q(c: int) -> np.ndarray:
+        normals = [scipy.stats.multivariate_normal(means[c, k].numpy(), covariance) for k in range(K)]
+        return scipy.special.logsumexp([normal.logpdf(flat[c]) for normal in normals], axis=0) - math.log(K)
+
+    expected = alpha * returns.numpy().reshape(C, K * S) - np.stack([log_q(c) for c in range(C)])
+    np.testing.assert_allclose(rewards.numpy(), expected.reshape(C * K, S), rtol=1e-10, atol=1e-10)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import torch
 
@@ -12,6 +14,7 @@ from vigor.evaluation import (
     evaluate_component_means,
     evaluate_expert,
     evaluate_policies,
+    evaluate_splits,
     sorted_components,
     split_summary,
 )
@@ -44,6 +47,31 @@ def test_count_distinct_exact_search():
     assert count_distinct(np.array([1.0, 0.4, 0.0, 1.0, 0.0]), paths, threshold=1.0) == 2
     assert count_distinct(np.zeros(5), paths, threshold=1.0) == 0
     assert count_distinct(np.array([0.0, 0.6, 0, 0, 0]), paths, threshold=1.0) == 1
+
+
+def test_count_distinct_takes_success_of_exactly_one_half_and_the_mean_distance_over_steps():
+    assert count_distinct(np.array([0.5, 0.5]), straight_paths([0.0, 2.0]), threshold=1.0) == 2
+    # Two paths that coincide except for a jump of 5 at one of 10 steps: a mean distance of 0.5 (their
+    # largest one is 5), so with threshold 1 they are one solution.
+    paths = straight_paths([0.0, 0.0])
+    paths[1, 4, 1] = 5.0
+    assert count_distinct(np.ones(2), paths, threshold=1.0) == 1
+    assert count_distinct(np.ones(2), paths, threshold=0.4) == 2
+
+
+def test_evaluate_splits_scores_the_train_contexts_first_then_the_test_contexts():
+    """Three train contexts whose single component replays a demonstration, two test contexts whose
+    component is far off: train success 1, test success 0, each split its own contexts."""
+    task = get_task("planar-reacher")
+    contexts = task.sample_contexts(5, np.random.default_rng(3))
+    demos = task_spec(task.name).expert(task, contexts[:3], 1, np.random.default_rng(4))
+    means = torch.cat([torch.as_tensor(demos.weights), torch.full((2, 1, 25), 5.0, dtype=torch.float64)])
+    chols = 1e-4 * torch.eye(25, dtype=torch.float64).expand(5, 1, 25, 25).clone()
+    data = SimpleNamespace(contexts=contexts, train_contexts=contexts[:3], test_contexts=contexts[3:])
+    row, splits = evaluate_splits(task, GaussianMixtures(means, chols), data, 4, seed=0, iteration=0)
+    assert row["train/success_rate"] == 1.0 and row["test/success_rate"] == 0.0
+    assert splits["train"].component_metrics["success_rate"].shape == (3, 1)
+    assert splits["test"].component_metrics["success_rate"].shape == (2, 1)
 
 
 def test_distinct_solutions_averages_contexts():

@@ -10,6 +10,7 @@ import torch
 
 from vigor.promp import ProMP, linspace_centres
 from vigor.tasks.planar_reacher import PlanarReacher, forward_kinematics
+from vigor.tasks.two_target import two_target_metrics
 
 
 def load(folder, name):
@@ -129,3 +130,18 @@ def test_fast_rollout_equals_trajectories_then_descriptors():
     torch.testing.assert_close(task.rollout(weights, contexts), slow, atol=1e-12, rtol=0)
     joints = task.promp.rollout_dof_major(weights)
     torch.testing.assert_close(joints.permute(1, 2, 0), task.trajectories(weights), atol=1e-12, rtol=0)
+
+
+def test_two_target_metrics_count_target_1_at_any_step_and_target_2_at_the_last_step_only() -> None:
+    """Distances written out by hand (radius 0.5): target 1 is reached at step 2 of 5 in every row; target
+    2 is passed through at step 2 but left (row 0), ended just outside (row 1) or just inside (row 2)."""
+    radius = 0.5
+    distance_1 = torch.tensor([[2.0, 1.0, 0.3, 1.0, 2.0]]).expand(3, -1)
+    distance_2 = torch.tensor(
+        [[3.0, 1.0, 0.2, 1.0, 0.8], [3.0, 2.0, 1.0, 0.7, 0.51], [3.0, 2.0, 1.0, 0.7, 0.49]]
+    )
+    trajectories = torch.zeros(3, 5, 2)
+    metrics = two_target_metrics(distance_1, distance_2, radius, trajectories)
+    assert metrics["success_rate"].tolist() == [0.0, 0.0, 1.0]
+    torch.testing.assert_close(metrics["distance_to_boundary"], torch.tensor([0.3, 0.01, 0.0]))
+    torch.testing.assert_close(metrics["distance_to_center"], torch.tensor([1.1, 0.81, 0.79]))

@@ -79,6 +79,7 @@ def test_more_step_respects_kl_bound_and_improves(seed, dim, kl_bound, reward_sc
     kl = gaussian_kl(step.mean, new_cov, means, old_cov)
     assert (kl <= kl_bound + 1e-6).all()
     torch.testing.assert_close(kl, step.kl, atol=1e-6, rtol=1e-6)
+    assert (step.kl <= kl_bound).all()  # the bisection returns its feasible end, never the other
     # The step maximises E[f] - (eta + 1) KL, so E[f] improves at least by the KL it spends.
     before = surrogate.expectation(means, old_cov)
     after = surrogate.expectation(step.mean, new_cov)
@@ -182,6 +183,11 @@ def test_mixture_sampling_moments():
         )
     pooled = mixtures.sample(40000, generator)[0]
     torch.testing.assert_close(pooled.mean(0), means.mean(0), atol=0.08, rtol=0)
+    # law of total covariance for two equally weighted components: the mean of their covariances plus the
+    # covariance of their means
+    centred = means - means.mean(0)
+    total = mixtures.covariances[0].mean(0) + centred.T @ centred / 2
+    torch.testing.assert_close(torch.cov(pooled.T), total, atol=0.15, rtol=0.05)
     entropy = mixtures.component_entropy()[0, 0]
     expected = 0.5 * torch.logdet(2 * math.pi * math.e * mixtures.covariances[0, 0])
     torch.testing.assert_close(entropy, expected)
