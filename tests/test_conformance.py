@@ -63,18 +63,21 @@ def test_a_registered_task_conforms(tmp_path):
         unregister_task(ONE_LINK.name)
 
 
+def _installed(tmp_path: Path, group: str, entry: str) -> dict[str, str]:
+    """The environment of a process that sees an installed package with the entry point ``entry`` of
+    ``group`` (a dist-info folder on the path, as pip writes it) and the test suite's ``extension``."""
+    info = tmp_path / "site" / "extension_package-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: extension-package\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(f"[{group}]\n{entry}\n")
+    path = f"{tmp_path / 'site'}:{Path(__file__).parent}"
+    return {"PYTHONPATH": path, "OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+
+
 def test_a_task_from_an_installed_entry_point_conforms_and_trains_from_the_command_line(tmp_path):
     """An installed package's ``vigor.tasks`` entry point (a dist-info folder on the path, as pip writes
     it) makes the task known to the registry and the command line without registering it in code."""
-    site = tmp_path / "site"
-    info = site / "one_link_package-1.0.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: one-link-package\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(
-        f"[{names.TASK_ENTRY_POINTS}]\none-link-reacher = extension.one_link_reacher:SPEC\n"
-    )
-    tests = Path(__file__).parent
-    env = {"PYTHONPATH": f"{site}:{tests}", "OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    env = _installed(tmp_path, names.TASK_ENTRY_POINTS, "one-link-reacher = extension.one_link_reacher:SPEC")
     program = (
         "from vigor.tasks import TASKS; from vigor.testing import check_task\n"
         f"print(check_task(TASKS['one-link-reacher'], overrides={ONE_LINK_SETTINGS!r}))\n"
@@ -149,15 +152,7 @@ def test_an_entry_point_must_name_its_own_method():
 def test_a_method_from_an_installed_entry_point_runs_from_the_command_line_and_in_a_sweep(tmp_path):
     """An installed package's ``vigor.methods`` entry point makes the method known to ``vigor settings``,
     ``vigor train`` and a sweep, whose workers are processes of their own, without registering it in code."""
-    site = tmp_path / "site"
-    info = site / "random_package-1.0.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: random-package\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(
-        f"[{names.METHOD_ENTRY_POINTS}]\nrandom = extension.random_method:RandomSearch\n"
-    )
-    tests = Path(__file__).parent
-    env = {"PYTHONPATH": f"{site}:{tests}", "OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    env = _installed(tmp_path, names.METHOD_ENTRY_POINTS, "random = extension.random_method:RandomSearch")
 
     def vigor(*args: str) -> subprocess.CompletedProcess:
         command = [sys.executable, "-m", "vigor", *args]
