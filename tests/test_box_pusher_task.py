@@ -81,6 +81,10 @@ def test_corner_distance() -> None:
     )
     assert metrics["success_rate"].tolist() == [1.0, 0.0]
     np.testing.assert_allclose(metrics["distance_to_target"].numpy(), [0.0, 0.02], atol=1e-12)
+    # off sideways by 0.03 m and turned by -0.1 rad from the target: both errors are magnitudes
+    metrics = pose_metrics(torch.tensor([[0.7, 0.03, -0.1]], dtype=torch.float64), [[0.2, 0.0, 0.0]])
+    np.testing.assert_allclose(metrics["position_error"].numpy(), [0.03], atol=1e-12)
+    np.testing.assert_allclose(metrics["angle_error"].numpy(), [0.1], atol=1e-12)
 
 
 def test_contexts_in_range_and_balanced() -> None:

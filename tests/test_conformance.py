@@ -122,6 +122,22 @@ def test_a_registered_method_resolves_trains_and_resumes(tmp_path):
         resolve_config("planar-reacher", "random")
 
 
+def test_the_driver_evaluates_every_evaluation_every_iterations_and_after_the_last(tmp_path):
+    """``evaluation.every=3`` over 8 iterations: rows 0, 3 and 6 are evaluated, and row 7, the last."""
+    register_method(RandomSearch)
+    try:
+        every = ["evaluation.samples_per_component=2", "evaluation.every=3"]
+        config = resolve_config("planar-reacher", "random", overrides=every, iterations=8)
+        run = RunDirectory(tmp_path / "run")
+        run.write_config(config)
+        train(config, run)
+    finally:
+        unregister_method("random")
+    rows = run.read_rows()
+    assert [int(row["iteration"]) for row in rows] == list(range(8))
+    assert [int(row["iteration"]) for row in rows if row.get("test/success_rate")] == [0, 3, 6, 7]
+
+
 @pytest.mark.parametrize(
     ("attributes", "error", "problem"),
     [

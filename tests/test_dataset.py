@@ -637,3 +637,24 @@ def test_an_expert_that_cannot_solve_is_one_line_and_any_other_error_a_traceback
     else:
         with pytest.raises(RuntimeError, match="a kernel failed"):
             builtin_dataset(task, num_contexts=20, num_demo_contexts=6, demos_per_context=5, seed=11)
+
+
+@pytest.mark.parametrize("task", ["planar-reacher", "box-pusher"])
+def test_the_test_contexts_are_disjoint_from_the_train_contexts(task: str) -> None:
+    """The paper draws train and test contexts from one set, disjoint for any seed (Appendix C)."""
+    for seed in range(20):
+        _, data = prepare(resolve_config(task, "vigor", seed=seed))
+        assert not set(data.train_ids.tolist()) & set(data.test_ids.tolist()), seed
+        assert len(set(data.test_ids.tolist())) == len(data.test_ids)
+
+
+def test_expert_descriptors_pair_each_demonstration_with_its_own_context() -> None:
+    config = resolve_config("planar-reacher", "vigor", seed=2)
+    task, data = prepare(config)
+    descriptors = expert_descriptors(task, data)
+    Ct, n = data.expert_trajectories.shape[:2]
+    for c in range(Ct):
+        context = np.repeat(data.train_contexts[c : c + 1], n, axis=0)
+        alone = task.descriptors(data.expert_trajectories[c], context)
+        block = np.asarray(descriptors[c * n : (c + 1) * n])
+        np.testing.assert_allclose(block, np.asarray(alone), atol=1e-12)
