@@ -231,12 +231,6 @@ def grasp_target_and_jacobian(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return target, torch.stack(columns, dim=-1)
 
 
-def clamp_to_limits(q: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
-    """``q [..., 6]`` clamped into :data:`JOINT_LIMITS` shrunk by ``margin`` (rad) on each side."""
-    limits = torch.as_tensor(JOINT_LIMITS, dtype=q.dtype, device=q.device)
-    return torch.clamp(q, limits[:, 0] + margin, limits[:, 1] - margin)
-
-
 __all__ = [
     "JOINT_LIMITS",
     "JOINT_ORIGINS",
@@ -245,7 +239,6 @@ __all__ = [
     "NUM_JOINTS",
     "NUM_LINK_POINTS",
     "START_POSITION",
-    "clamp_to_limits",
     "grasp_target",
     "grasp_target_and_jacobian",
     "grasp_target_jacobian",
