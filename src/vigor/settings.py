@@ -221,11 +221,15 @@ def method_entry_point(name: str) -> EntryPoint | None:
     return next((e for e in entry_points(group=names.METHOD_ENTRY_POINTS) if e.name == name), None)
 
 
+def installed_methods() -> tuple[str, ...]:
+    """The names of the installed packages' methods (their entry points), none imported."""
+    return tuple(entry.name for entry in entry_points(group=names.METHOD_ENTRY_POINTS))
+
+
 def method_names() -> tuple[str, ...]:
     """Every method known by name, none imported: the built-in ones, the declared ones, the installed
     packages' entry points."""
-    installed = (entry.name for entry in entry_points(group=names.METHOD_ENTRY_POINTS))
-    return tuple(dict.fromkeys((*names.METHODS, *METHOD_SECTIONS, *installed)))
+    return tuple(dict.fromkeys((*names.METHODS, *METHOD_SECTIONS, *installed_methods())))
 
 
 def method_sections(method: str) -> dict[str, type]:
@@ -462,6 +466,7 @@ __all__ = [
     "BUILTIN_TASK_FACTS", "DATA_LAYOUT", "METHOD_DEFAULTS", "METHOD_SECTIONS", "ActionChoice",
     "DiscriminatorConfig", "DrexConfig", "EnvConfig", "GailConfig", "PolicyConfig", "StateBCConfig",
     "TaskFacts", "TrajectoryBCConfig", "check_config", "check_env_options", "check_surrogate_samples",
-    "declare_method", "forget_method", "method_entry_point", "method_names", "method_sections",
-    "packaged_config", "packaged_layers", "read_run_config", "resolve_config", "task_facts",
+    "declare_method", "forget_method", "installed_methods", "method_entry_point", "method_names",
+    "method_sections", "packaged_config", "packaged_layers", "read_run_config", "resolve_config",
+    "task_facts",
 ]  # fmt: skip

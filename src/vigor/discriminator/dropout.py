@@ -47,7 +47,7 @@ class DropoutMasks:
         return {"numpy": {**state, "state": {"state": [int(v) for v in state["state"]["state"]]}}}
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state` (``ValueError`` when ``state`` is none)."""
+        """Restore :meth:`get_state` (``ValueError`` when ``state`` is not such a state)."""
         try:
             numpy_state = state["numpy"]
             words = np.array(numpy_state["state"]["state"], dtype=np.uint64)

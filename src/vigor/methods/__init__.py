@@ -16,12 +16,18 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Iterator, Mapping
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import EntryPoint
 
 from vigor import names
 from vigor.errors import UserError
 from vigor.methods.driver import Method
-from vigor.settings import declare_method, forget_method, method_entry_point, method_sections
+from vigor.settings import (
+    declare_method,
+    forget_method,
+    installed_methods,
+    method_entry_point,
+    method_sections,
+)
 
 
 def _import_method(name: str) -> type[Method]:
@@ -90,8 +96,7 @@ class _Methods(Mapping[str, type[Method]]):
         )
 
     def _names(self) -> tuple[str, ...]:
-        installed = (entry.name for entry in entry_points(group=names.METHOD_ENTRY_POINTS))
-        return tuple(dict.fromkeys((*names.METHODS, *installed, *self._registered)))
+        return tuple(dict.fromkeys((*names.METHODS, *installed_methods(), *self._registered)))
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._names())
